@@ -24,7 +24,8 @@ STAMP := $(VENV)/.patrolbook-installed
 # where the CPU torch wheel (torch==2.13.0+cpu) is not otherwise reachable.
 PIP_FLAGS ?=
 
-# The one thread count for torch, OpenMP, MKL and OpenBLAS (reproducibility: GUIDE §5).
+# The one thread count for torch, OpenMP, MKL and OpenBLAS. Seeds alone do not fix the
+# numbers: see "Why the Makefile pins the CPU code path" in README.md.
 THREADS ?= 2
 
 # CPU code-path pinning: must be in the environment before torch/numpy are imported,
@@ -97,8 +98,18 @@ execute: $(STAMP)
 	  $(BIN)/jupyter nbconvert --to notebook --inplace --coalesce-streams "$$nb" || exit 1; \
 	done
 
+# JupyterLab refuses to start as root unless told to (containers and cloud notebooks run
+# as root), and with no display there is no browser to open: it then prints the URL with
+# its token instead. LAB_ARGS passes further options through, e.g.
+#   make lab LAB_ARGS="--port=8890 --ip=0.0.0.0"
+# JUPYTER_PREFER_ENV_PATH=1 makes the venv's kernelspec win over one in ~/.local, so the
+# kernel is the venv's Python and inherits the pinned environment exported above.
+LAB_ARGS ?=
+LAB_ROOT := $(if $(filter 0,$(shell id -u)),--allow-root)
+LAB_BROWSER := $(if $(DISPLAY)$(WAYLAND_DISPLAY)$(filter Darwin,$(shell uname -s)),,--no-browser)
+
 lab: $(STAMP)
-	cd book && $(BIN)/jupyter lab
+	cd book && JUPYTER_PREFER_ENV_PATH=1 $(BIN)/jupyter lab $(LAB_ROOT) $(LAB_BROWSER) $(LAB_ARGS)
 
 bench: $(STAMP)
 	$(AGG) $(PY) -m bench

@@ -23,6 +23,27 @@ bibtex_bibfiles:
 
 sphinx:
   config:
+    # Jupyter Book's extensions, less sphinx_thebe, plus sphinx-mathjax-offline:
+    # - MathJax 3 (3.2.2, with its fonts) is served with the book from _static/mathjax,
+    #   so equations render without a network; Sphinx's default mathjax_path is a CDN.
+    # - sphinx_thebe runs code cells live on a remote Binder kernel (disabled here:
+    #   launch_buttons.thebe is false), yet it still writes an unpkg.com URL into every
+    #   page, twice, and the second copy is a JavaScript error.
+    # This list replaces Jupyter Book's default one, so it also names sphinxcontrib.bibtex
+    # (for bibtex_bibfiles); Jupyter Book still appends its LaTeX and numbering extensions.
+    extensions:
+      - sphinx_togglebutton
+      - sphinx_copybutton
+      - myst_nb
+      - jupyter_book
+      - sphinx_comments
+      - sphinx_external_toc
+      - sphinx.ext.intersphinx
+      - sphinx_design
+      - sphinx_book_theme
+      - sphinx-mathjax-offline
+      - sphinxcontrib.bibtex
+    mathjax_path: mathjax/tex-chtml.js
     bibtex_reference_style: author_year
     bibtex_default_style: plain
     myst_heading_anchors: 3

@@ -2,6 +2,8 @@
 #
 #   make book      build the HTML book from the committed notebook outputs (default)
 #   make test      unit tests + strict nbval of every chapter + book build with -W
+#                  + the browser check (where a chromium is on PATH)
+#   make browser-check  build the book, then load every page in headless Chromium, offline
 #   make execute   re-run every chapter in place, in order (rewrites the outputs)
 #   make lab       JupyterLab in book/, with the same environment
 #   make bench     run every bench/bench_*.py
@@ -73,6 +75,22 @@ book: $(STAMP)
 
 test: unit nbval
 	$(JB_BUILD)
+	$(BROWSER_CHECK)
+
+# Every page of the built book in headless Chromium with the network cut off by the check:
+# each equation must be typeset by the MathJax copy served with the book, and no page may
+# request an http(s) resource (tests/browser_check.py). Without a chromium on PATH it is
+# skipped with one line; .ci/run installs Debian's chromium so that CI always runs it.
+BROWSER_CHECK = @if command -v chromium >/dev/null; then \
+	  echo "$(PY) tests/browser_check.py book/_build/html"; \
+	  $(PY) tests/browser_check.py book/_build/html; \
+	else \
+	  echo "browser check SKIPPED: no chromium on PATH (Debian: apt-get install chromium)"; \
+	fi
+
+.PHONY: browser-check
+browser-check: book
+	$(BROWSER_CHECK)
 
 unit: $(STAMP)
 	$(AGG) $(PY) -m pytest tests -q -p no:cacheprovider

@@ -51,12 +51,16 @@ CHROMIUM_FLAGS = (
 )
 
 # Runs in the page after its load event; MathJax's startup promise resolves once the
-# initial typesetting is done, document.fonts.ready once the fonts it asked for loaded.
+# initial typesetting is done, document.fonts.ready once the fonts in use have loaded.
 PAGE_PROBE_JS = r"""
 (async () => {
   const mj = window.MathJax;
   const started = !!(mj && mj.startup && mj.startup.promise);
   if (started) await mj.startup.promise;
+  // Lay the typeset page out (that is what requests the fonts it uses), then wait for them.
+  document.body.getBoundingClientRect();
+  await Promise.race([new Promise(r => requestAnimationFrame(r)),
+                      new Promise(r => setTimeout(r, 500))]);
   await document.fonts.ready;
   const maths = [...document.querySelectorAll(".math")];
   const walker = document.createTreeWalker(document.body, NodeFilter.SHOW_TEXT);
@@ -107,6 +111,7 @@ class DevTools:
         self._buffer = b""
         self._next_id = 0
         self.on_event = on_event
+        self.seen = set()  # (method, session id) of every event so far, for wait_event
 
     def send(self, method, params=None, session=None):
         self._next_id += 1
@@ -125,8 +130,11 @@ class DevTools:
         return reply["result"]
 
     def wait_event(self, method, session, timeout=PAGE_TIMEOUT_S):
-        return self._pump(lambda m: m.get("method") == method
-                          and m.get("sessionId") == session, timeout, method)
+        """Wait until the event has been seen (perhaps already, while a command waited)."""
+        if (method, session) not in self.seen:
+            self._pump(lambda m: (m.get("method"), m.get("sessionId")) == (method, session),
+                       timeout, method)
+        self.seen.discard((method, session))
 
     def _pump(self, done, timeout, what):
         deadline = time.monotonic() + timeout
@@ -135,6 +143,7 @@ class DevTools:
                 raw, self._buffer = self._buffer.split(b"\0", 1)
                 message = json.loads(raw)
                 if "method" in message:
+                    self.seen.add((message["method"], message.get("sessionId")))
                     self.on_event(message["method"], message.get("params", {}),
                                   message.get("sessionId"))
                 if done(message):
@@ -253,6 +262,7 @@ def open_tab(devtools):
 def check_page(devtools, session, recorder, page, screenshots):
     """Load one page, return (probe, problems); save a screenshot if asked."""
     recorder.reset()
+    devtools.seen.discard(("Page.loadEventFired", session))
     devtools.call("Page.navigate", {"url": page.resolve().as_uri()}, session)
     devtools.wait_event("Page.loadEventFired", session)
     reply = devtools.call("Runtime.evaluate", {"expression": PAGE_PROBE_JS,

@@ -40,7 +40,7 @@ class PatrolConfig:
 
     # --- the reward (the paper's Eq. 2) --------------------------------------------
     e_d: float = 0.013
-    """Desired information per frame, bits: the `E_d` of Eq. 2."""
+    """Desired new information per frame, bits per pixel like `E_f`: the `E_d` of Eq. 2."""
 
     # --- episodes -----------------------------------------------------------------
     horizon: int = 700

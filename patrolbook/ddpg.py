@@ -208,7 +208,8 @@ def actor_loss(actor: Actor, critic: Critic, obs: torch.Tensor, pre_tanh_penalty
     loss. With a shared encoder (``actor.encoder is critic.encoder``, DrQ-v2) the actor
     head sees *detached* features, so the encoder is trained by the critic loss only;
     this detach is here, never in ``Actor.forward``. The optional penalty on the
-    pre-tanh output ``u`` keeps tanh out of saturation (GUIDE §5).
+    pre-tanh output ``u`` keeps tanh out of saturation: its gradient ``2 lambda u`` does
+    not vanish where ``1 - tanh(u)^2`` does.
     """
     if critic_features is None:
         with torch.no_grad():

@@ -8,8 +8,7 @@ many pixels have which grey level, including the few intermediate levels of
 anti-aliased edges. It does not depend on where things are. Two choices follow:
 
 * **No blurring.** No pooling or averaging before the first nonlinearity: averaging
-  mixes colours into new grey levels and destroys the histogram (GUIDE §5: 32x32
-  average pooling capped a supervised regressor near 0.8). Non-overlapping 2x2 patches
+  mixes colours into new grey levels and destroys the histogram. Non-overlapping 2x2 patches
   keep every raw pixel value available to the first layer.
 * **Global average pooling (GAP) into an MLP head.** Per-pixel nonlinear features
   averaged over the frame are a *soft histogram*: ``mean_ij relu(w·x_ij + b)`` counts the

@@ -148,6 +148,20 @@ def execute(base: str, token: str, kernel_id: str, code: str, timeout: float = 1
         ws.close()
 
 
+def wait_until_serving(base: str, token: str, timeout: float = 120) -> None:
+    """The URL is printed as the server starts; on a loaded machine the first request may
+    still find nobody listening, so poll the status endpoint before going on."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            requests.get(f"http://{base}/api/status", params={"token": token}, timeout=10).raise_for_status()
+            return
+        except requests.RequestException:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.5)
+
+
 CELL = "import sys\nfrom patrolbook import repro\nrepro.report()\nprint('executable', sys.executable)"
 
 
@@ -159,6 +173,7 @@ def test_make_lab_kernel_sees_the_pinned_environment(tmp_path):
     try:
         token = server.wait_for_url(port)
         base = f"127.0.0.1:{port}"
+        wait_until_serving(base, token)
         r = requests.post(f"http://{base}/api/kernels", params={"token": token},
                           json={"name": "python3"}, timeout=60)
         r.raise_for_status()

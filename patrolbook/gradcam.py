@@ -21,19 +21,21 @@ want to see. We therefore provide both directions:
 The patrol paper mentions neither the ReLU nor the counterfactual form; both are our
 reading of the Grad-CAM paper. Values are returned raw (no per-map normalisation):
 normalising each map to [0, 1] would hide saturation. Normalise only for display, with
-one shared scale per figure (:func:`shared_vmax`).
+one shared scale per figure (:func:`shared_vmax`). :func:`overlay` draws a map over the frame
+in grey, so that every colour in the picture is the map's and none the scene's.
 
-Metrics (the simulator knows where the people are, GUIDE §6):
+Metrics score the maps against ground truth a real camera lacks: the simulator's people
+masks, and the same frame re-rendered without one person:
 
 * :func:`energy_pointing` — share of slow-down mass on the people mask vs. the share of
-  pixels that are people;
+  pixels that are people (the energy-based pointing game of Score-CAM, Wang et al. 2020);
 * :func:`sanity_randomization` — cascading weight randomisation (Adebayo et al. 2018);
 * :func:`intervention_corr` / :func:`intervention_rank_corr` — remove one person,
   re-render, compare the speed change with the map's mass on that person;
 * :func:`deletion_curve` — delete pixels in map order and watch the speed.
 
-This module needs torch and numpy only (matplotlib is imported lazily by the display
-helpers) and never imports the environment: it takes a model, frames and masks, and
+This module needs torch and numpy only (the display helpers import matplotlib, and
+OpenCV through ``reward.gray``, lazily) and never imports the environment: it takes a model, frames and masks, and
 callables where the simulator has to re-render.
 """
 
@@ -50,7 +52,7 @@ from torch import nn
 
 __all__ = [
     "GradCAMResult", "gradcam", "gradcam_full", "speed_up", "slow_down",
-    "shared_vmax", "overlay", "add_colorbar",
+    "shared_vmax", "overlay_rgb", "overlay", "add_colorbar",
     "rankdata", "spearman",
     "EnergyPointingResult", "energy_pointing",
     "SanityResult", "sanity_randomization",
@@ -259,32 +261,72 @@ def shared_vmax(maps, percentile: float | None = None) -> float:
     return v if v > 0 else 1.0
 
 
-def overlay(ax, frame, cam, vmax: float, cmap: str | None = None, *,
-            signed: bool | None = None, alpha: float = 0.55, title: str | None = None):
-    """Draw ``frame`` with ``cam`` on top on a fixed scale; returns the map's AxesImage.
+def _heat_norm(cam: np.ndarray, vmax: float, cmap, signed: bool | None):
+    import matplotlib
+
+    if signed is None:
+        signed = bool((cam < 0).any())
+    if cmap is None:
+        cmap = "RdBu_r" if signed else "plasma"
+    norm = matplotlib.colors.Normalize(vmin=-vmax if signed else 0.0, vmax=vmax)
+    return matplotlib.colormaps[cmap] if isinstance(cmap, str) else cmap, norm
+
+
+def overlay_rgb(frame, cam, vmax: float, cmap=None, *, signed: bool | None = None,
+                alpha: float = 0.85) -> np.ndarray:
+    """The picture :func:`overlay` draws: (H, W, 3) float64 RGB in [0, 1].
+
+    The frame is shown in grey (its luma, ``patrolbook.reward.gray``), so the scene adds
+    no colour of its own: a pixel is chromatic only where the map is non-zero, and hi-vis
+    orange or a red shirt cannot pass for heat. The map's colour (``cmap`` on the fixed
+    scale, see :func:`overlay`) is blended over the grey with opacity
+    ``alpha * min(|value| / vmax, 1)``: a pixel where the map is zero is exactly the grey
+    frame (R = G = B), and weak values stay faint on a scale shared with strong ones.
+    ``frame`` is RGB uint8 (H, W, 3); ``cam`` (H, W) of the same size.
+    """
+    from .reward import gray  # OpenCV's BT.601 luma, the conversion the reward uses
+
+    cam = np.asarray(cam, dtype=np.float64)
+    grey = gray(np.asarray(frame)).astype(np.float64)[..., None] / 255.0
+    if cam.shape != grey.shape[:2]:
+        raise ValueError(f"map {cam.shape} must have the frame's size {grey.shape[:2]}")
+    if not vmax > 0:
+        raise ValueError(f"vmax must be positive, got {vmax}")
+    cmap, norm = _heat_norm(cam, vmax, cmap, signed)
+    heat = cmap(norm(cam))[..., :3]
+    a = alpha * np.clip(np.abs(cam) / vmax, 0.0, 1.0)[..., None]
+    return (1.0 - a) * grey + a * heat
+
+
+def overlay(ax, frame, cam, vmax: float, cmap=None, *, signed: bool | None = None,
+            alpha: float = 0.85, title: str | None = None):
+    """Draw :func:`overlay_rgb` on ``ax``; returns a ScalarMappable of the map's colour scale.
 
     ``vmax`` must be shared by every panel of a figure (:func:`shared_vmax`): the map is
     not normalised per panel. A signed map (``signed=True``, default: any value < 0) is
     shown on [-vmax, vmax] with a diverging colour map (default ``"RdBu_r"``: red speeds
-    up, blue slows down); a one-sided map on [0, vmax] (default ``"inferno"``).
+    up, blue slows down); a one-sided map on [0, vmax] (default ``"plasma"``, coloured
+    along its whole range, so even a weak value reads as heat, not as a dark object). Pass the
+    returned mappable to :func:`add_colorbar`.
     """
+    import matplotlib
+
     cam = np.asarray(cam)
-    if signed is None:
-        signed = bool((cam < 0).any())
-    if cmap is None:
-        cmap = "RdBu_r" if signed else "inferno"
-    vmin = -vmax if signed else 0.0
-    ax.imshow(np.asarray(frame), interpolation="nearest")
-    im = ax.imshow(cam, cmap=cmap, vmin=vmin, vmax=vmax, alpha=alpha, interpolation="nearest")
+    ax.imshow(overlay_rgb(frame, cam, vmax, cmap, signed=signed, alpha=alpha),
+              interpolation="nearest")
     ax.set_xticks([])
     ax.set_yticks([])
     if title is not None:
         ax.set_title(title)
-    return im
+    cmap, norm = _heat_norm(cam, vmax, cmap, signed)
+    return matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap)
 
 
 def add_colorbar(fig, im, axes, label: str = "Grad-CAM (raw, du/dA-weighted)", **kwargs):
-    """One colour bar for all ``axes`` of a figure drawn with the same ``vmax``."""
+    """One colour bar for all ``axes`` of a figure drawn with the same ``vmax``.
+
+    The bar shows the map's colours at full opacity; :func:`overlay` blends them over the
+    grey frame with an opacity that grows with ``|value|``."""
     kwargs.setdefault("shrink", 0.8)
     return fig.colorbar(im, ax=axes, label=label, **kwargs)
 

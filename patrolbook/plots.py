@@ -93,9 +93,9 @@ def fig4(rollout, marks, maps, vmax: float, v_range=None, title: str | None = No
                        f"v {rollout.speeds[t]:.2f} | $v^*$ {rollout.oracle_speeds[t]:.2f}",
                        fontsize=8)
         ax_u = fig.add_subplot(gs[1, j])
-        overlay(ax_u, frame, speed_up(maps[j]), vmax, cmap="inferno")
+        overlay(ax_u, frame, speed_up(maps[j]), vmax)
         ax_d = fig.add_subplot(gs[2, j])
-        im = overlay(ax_d, frame, slow_down(maps[j]), vmax, cmap="inferno")
+        im = overlay(ax_d, frame, slow_down(maps[j]), vmax)
         axes["frame"].append(ax_f)
         axes["up"].append(ax_u)
         axes["down"].append(ax_d)

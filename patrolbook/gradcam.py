@@ -35,8 +35,8 @@ masks, and the same frame re-rendered without one person:
 * :func:`deletion_curve` — delete pixels in map order and watch the speed.
 
 This module needs torch and numpy only (the display helpers import matplotlib, and
-OpenCV through ``reward.gray``, lazily) and never imports the environment: it takes a model, frames and masks, and
-callables where the simulator has to re-render.
+OpenCV through ``reward.gray``, lazily) and never imports the environment: it takes a
+model, frames and masks, and callables where the simulator has to re-render.
 """
 
 from __future__ import annotations
@@ -306,8 +306,8 @@ def overlay(ax, frame, cam, vmax: float, cmap=None, *, signed: bool | None = Non
     not normalised per panel. A signed map (``signed=True``, default: any value < 0) is
     shown on [-vmax, vmax] with a diverging colour map (default ``"RdBu_r"``: red speeds
     up, blue slows down); a one-sided map on [0, vmax] (default ``"plasma"``, coloured
-    along its whole range, so even a weak value reads as heat, not as a dark object). Pass the
-    returned mappable to :func:`add_colorbar`.
+    along its whole range, so even a weak value reads as heat, not as a dark object).
+    Pass the returned mappable to :func:`add_colorbar`.
     """
     import matplotlib
 

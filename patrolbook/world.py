@@ -12,6 +12,7 @@ a physics step does not grow with a loop over bodies.
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,6 +27,18 @@ _FIELDS = batch.BodyFields.POSITION | batch.BodyFields.VELOCITY
 _LAYOUT = batch.get_body_layout(_FIELDS)
 _P, _V = _LAYOUT[batch.BodyFields.POSITION][0], _LAYOUT[batch.BodyFields.VELOCITY][0]
 _COLS = np.array([_P, _P + 1, _V, _V + 1])  # columns x, y, vx, vy of a batch record
+_BUFFERS = threading.local()
+
+
+def _buffers() -> tuple[batch.Buffer, batch.Buffer]:
+    """This thread's (read, force) pymunk batch buffers, shared by all its Worlds.
+
+    pymunk never frees the C arrays of a `batch.Buffer`, so making one per step, or per
+    episode, leaks memory; these two are made once per thread and reused (every use
+    fills and empties them at once, so Worlds never see each other's data)."""
+    if not hasattr(_BUFFERS, "pair"):
+        _BUFFERS.pair = (batch.Buffer(), batch.Buffer())
+    return _BUFFERS.pair
 
 
 @dataclass(frozen=True)
@@ -54,7 +67,6 @@ class World:
         self.robot.position = (self.x_min, self.rail_y)
         self.direction = 1.0
         self.space.add(self.robot)
-        self._buf = batch.Buffer()
         self._rows = self._people_rows()
         self._force = np.zeros((self._n_rows, 2))
         self.dwell = np.zeros(self.n_people)  # seconds each person still stands at its spot
@@ -126,18 +138,20 @@ class World:
 
     def _people_rows(self) -> np.ndarray:
         """Row of each person in pymunk's batch records (which also list robot and walls)."""
-        self._buf.clear()
-        batch.get_space_bodies(self.space, batch.BodyFields.BODY_ID, self._buf)
-        ids = np.frombuffer(self._buf.int_buf(), dtype=np.uintp)
+        buf = _buffers()[0]
+        buf.clear()
+        batch.get_space_bodies(self.space, batch.BodyFields.BODY_ID, buf)
+        ids = np.frombuffer(buf.int_buf(), dtype=np.uintp)
         self._n_rows = len(ids)
         row_of = {int(i): r for r, i in enumerate(ids)}
         return np.array([row_of[b.id] for b in self.people], dtype=np.intp)
 
     def _read(self) -> np.ndarray:
         """(N, 4) array of x, y, vx, vy for the people, in the order they were added."""
-        self._buf.clear()
-        batch.get_space_bodies(self.space, _FIELDS, self._buf)
-        rec = np.frombuffer(self._buf.float_buf(), dtype=np.float64)
+        buf = _buffers()[0]
+        buf.clear()
+        batch.get_space_bodies(self.space, _FIELDS, buf)
+        rec = np.frombuffer(buf.float_buf(), dtype=np.float64)
         return rec.reshape(-1, _LAYOUT.float_stride)[self._rows][:, _COLS]
 
     def people_positions(self) -> np.ndarray:
@@ -164,7 +178,7 @@ class World:
         p, v = self._state[:, :2], self._state[:, 2:]
         self._update_targets(p)
         self._force[self._rows] = steering_force(p, v, self.targets, self.cfg)
-        out = batch.Buffer()
+        out = _buffers()[1]
         out.set_float_buf(self._force.ravel())  # rows of the robot and walls stay zero
         return out
 

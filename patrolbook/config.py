@@ -1,15 +1,20 @@
 """One frozen config for the warehouse aisle, its camera and the reward.
 
-Every field carries its physical unit. `PatrolConfig(...)` validates itself and raises
-`ValueError` naming the offending field, so a bad value fails where it is written, not
-thousands of steps later.
+Every field carries its physical unit. `PatrolConfig(...)` validates itself, so a bad
+value fails where it is written, not thousands of steps later: a value of the wrong type
+raises `FieldTypeError` (a `TypeError` and a `ValueError`), one out of range `ValueError`,
+each naming the field. `check_field_types` is the type check, shared with `TrainConfig`.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+
+import numpy as np
 
 
 @dataclass(frozen=True)
@@ -79,6 +84,7 @@ class PatrolConfig:
     """Distance over which a person slows down before its target (arrive behaviour), m."""
 
     def __post_init__(self) -> None:
+        check_field_types(self)
         _check_positive(self, "aisle_length", "aisle_width", "shelf_depth", "w_fov",
                         "fps", "v_max", "e_d", "zone_length", "person_radius",
                         "walk_speed", "steer_tau", "person_mass", "arrive_radius",
@@ -132,30 +138,91 @@ class PatrolConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> "PatrolConfig":
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(d) - names
-        if unknown:
-            raise ValueError(f"unknown PatrolConfig fields: {sorted(unknown)}")
-        d = dict(d)
-        for name in ("people_per_zone", "dwell_time"):  # JSON turns tuples into lists
-            if name in d:
-                d[name] = tuple(d[name])
-        return cls(**d)
+        return cls(**known_fields(cls, d))  # pairs given as lists (JSON) become tuples
 
 
 def _check_positive(cfg: PatrolConfig, *names: str) -> None:
     for name in names:
         value = getattr(cfg, name)
-        if not _finite(value) or value <= 0:
+        if not math.isfinite(value) or value <= 0:
             raise ValueError(f"{name} must be a positive finite number, got {value!r}")
 
 
 def _check_nonnegative(cfg: PatrolConfig, *names: str) -> None:
     for name in names:
         value = getattr(cfg, name)
-        if not _finite(value) or value < 0:
+        if not math.isfinite(value) or value < 0:
             raise ValueError(f"{name} must be a non-negative finite number, got {value!r}")
 
 
-def _finite(value) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+# --- type checks shared by the configs ---------------------------------------------------
+class FieldTypeError(TypeError, ValueError):
+    """A value of the wrong type. Also a ValueError, so that code catching bad values as
+    ValueError catches it too."""
+
+
+def as_int(value, name: str) -> int:
+    """An integer (Python or numpy), never a bool or a float, as a Python int."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
+        raise FieldTypeError(f"{name} must be an integer, got {value!r} ({type(value).__name__})")
+    return int(value)
+
+
+def as_real(value, name: str) -> float:
+    """A real number (int or float, Python or numpy), never a bool, a string or complex.
+    Python ints and floats are kept as they are; numpy scalars become Python floats."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise FieldTypeError(f"{name} must be a real number, got {value!r} "
+                             f"({type(value).__name__})")
+    return value if type(value) in (int, float) else float(value)
+
+
+def _as_bool(value, name: str) -> bool:
+    if not isinstance(value, bool):
+        raise FieldTypeError(f"{name} must be True or False, got {value!r}")
+    return value
+
+
+def _as_str(value, name: str) -> str:
+    if not isinstance(value, str):
+        raise FieldTypeError(f"{name} must be a string, got {value!r} ({type(value).__name__})")
+    return value
+
+
+def _pair(check):
+    def as_pair(value, name: str) -> tuple:
+        if (isinstance(value, (str, bytes)) or not isinstance(value, (Sequence, np.ndarray))
+                or len(value) != 2):
+            raise FieldTypeError(f"{name} must be a pair (a sequence of 2), got {value!r}")
+        return tuple(check(v, f"{name}[{i}]") for i, v in enumerate(value))
+    return as_pair
+
+
+def _optional(check):
+    return lambda value, name: None if value is None else check(value, name)
+
+
+_CHECKS = {"int": as_int, "float": as_real, "bool": _as_bool, "str": _as_str,
+           "float | None": _optional(as_real), "tuple[int, int]": _pair(as_int),
+           "tuple[float, float]": _pair(as_real)}
+
+
+def check_field_types(cfg) -> None:
+    """Check every field of the (frozen) dataclass `cfg` against its annotation and store
+    the normalised value: pairs as tuples, numpy scalars as Python numbers. Raises
+    FieldTypeError naming `Class.field`."""
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        checked = _CHECKS[f.type](value, f"{type(cfg).__name__}.{f.name}")
+        if checked is not value:
+            object.__setattr__(cfg, f.name, checked)
+
+
+def known_fields(cls, d) -> dict:
+    """`d` as keyword arguments of the dataclass `cls`; unknown names raise ValueError."""
+    if not isinstance(d, Mapping):
+        raise FieldTypeError(f"{cls.__name__}.from_dict needs a mapping, got {type(d).__name__}")
+    unknown = set(d) - {f.name for f in dataclasses.fields(cls)}
+    if unknown:
+        raise ValueError(f"unknown {cls.__name__} fields: {sorted(unknown)}")
+    return dict(d)

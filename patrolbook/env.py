@@ -12,14 +12,14 @@ what goes wrong when reaching the end terminates the episode).
 
 from __future__ import annotations
 
-import dataclasses
 import math
+from collections.abc import Mapping
 
 import gymnasium as gym
 import numpy as np
 
 from .camera import Camera, render_overview
-from .config import PatrolConfig
+from .config import FieldTypeError, PatrolConfig
 from .reward import entropy, oracle_speed, reward
 from .world import World
 
@@ -40,11 +40,16 @@ def speed_to_action(v, cfg: PatrolConfig):
 
 def validate_action(action) -> float:
     """The action as a float in [-1, 1]. Out-of-range values are clipped (documented
-    behaviour, as after exploration noise); NaN, inf and wrong shapes raise ValueError."""
+    behaviour, as after exploration noise). Only real numbers are actions: a Python or
+    numpy int or float, or an array of one; a bool, string, complex number or None raises
+    FieldTypeError (a TypeError and a ValueError), NaN, inf and other shapes ValueError."""
     try:
-        a = np.asarray(action, dtype=np.float64)
+        a = np.asarray(action)
     except (TypeError, ValueError):
-        raise ValueError(f"action must be a number array of shape (1,), got {action!r}") from None
+        a = np.asarray(None)  # ragged: refused below
+    if a.dtype.kind not in "iuf":
+        raise FieldTypeError(f"action must be a real number or an array of one (int or float), "
+                             f"got {action!r} ({type(action).__name__}, dtype {a.dtype})")
     if a.shape not in ((1,), ()):
         raise ValueError(f"action must have shape (1,) (one speed command in [-1, 1]), "
                          f"got shape {a.shape}")
@@ -57,15 +62,21 @@ def validate_action(action) -> float:
 class PatrolAisleEnv(gym.Env):
     """Rail-guided patrol robot in a warehouse aisle; its camera frame in, its speed out.
 
-    Any `PatrolConfig` field can be passed as a keyword argument (or pass `config=`).
+    Any `PatrolConfig` field can be passed as a keyword argument, or pass `config=`: a
+    `PatrolConfig` or a dict of its fields (read by `PatrolConfig.from_dict`).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, config: PatrolConfig | None = None, render_mode: str | None = None,
                  **overrides):
+        if isinstance(config, Mapping):
+            config = PatrolConfig.from_dict(config)
+        elif not isinstance(config, (PatrolConfig, type(None))):
+            raise FieldTypeError(f"config must be a PatrolConfig, a dict of its fields or None, "
+                                 f"got {type(config).__name__}")
         cfg = config or PatrolConfig()
-        self.cfg = dataclasses.replace(cfg, **overrides) if overrides else cfg
+        self.cfg = cfg.replace(**overrides) if overrides else cfg
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode

@@ -4,7 +4,10 @@
     python -m patrolbook evaluate runs/seed0 --episodes 10 --seed 100000
 
 ``train`` prints one JSON line on stdout when done (the progress bar goes to stderr);
-``evaluate`` prints one JSON object on stdout. Argument errors print usage and exit 2.
+``evaluate`` prints one JSON object on stdout. Argument errors print usage and exit 2;
+other errors print one line on stderr and exit 1 (output paths are checked before any
+work); Ctrl-C prints one line saying what was kept and exits 130. ``train --out DIR``
+refuses a DIR that holds a run unless ``--overwrite``.
 
 Adding a subcommand without editing this file
 ---------------------------------------------
@@ -20,23 +23,44 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import os
 import sys
 
 PLUGIN_MODULES = ("patrolbook.explain", "patrolbook.gradcam")
 
 
-def _cmd_train(args) -> int:
-    from patrolbook.config import PatrolConfig
-    from patrolbook.train import TrainConfig, train
+def _train_config(args):
+    from patrolbook.train import TrainConfig
 
     overrides = dict(args.set or [])
-    if args.total_steps is not None:
-        overrides["total_steps"] = args.total_steps
+    if len(overrides) < len(args.set or []):
+        names = [name for name, _ in args.set]
+        twice = next(n for n in names if names.count(n) > 1)
+        raise ValueError(f"--set {twice}=... is given twice")
+    for flag, name, value in (("--seed", "seed", args.seed),
+                              ("--total-steps", "total_steps", args.total_steps)):
+        if name in overrides and value is not None:
+            raise ValueError(f"{name} is set twice: by {flag} and by --set {name}=...")
+        if value is not None:
+            overrides[name] = value
+    return TrainConfig.from_dict(overrides)
+
+
+def _cmd_train(args) -> int:
+    from patrolbook.config import PatrolConfig
+    from patrolbook.train import holds_run, train
+
     try:
-        cfg = TrainConfig(seed=args.seed, **overrides)
-    except (TypeError, ValueError) as e:
+        cfg = _train_config(args)
+    except ValueError as e:  # FieldTypeError included
         raise SystemExit(f"patrolbook train: error: {e}") from None
-    res = train(cfg, PatrolConfig(), out_dir=args.out, progress=not args.no_progress)
+    replacing = holds_run(args.out) if os.path.isdir(args.out) else False
+    try:
+        res = train(cfg, PatrolConfig(), out_dir=args.out, progress=not args.no_progress,
+                    overwrite=args.overwrite)
+    except KeyboardInterrupt:
+        print(f"patrolbook train: interrupted; {_kept(args.out, replacing)}", file=sys.stderr)
+        return 130
     t = res.timing
     print(json.dumps({
         "checkpoint": str(res.checkpoint), "seed": cfg.seed, "env_steps": t["env_steps"],
@@ -46,22 +70,44 @@ def _cmd_train(args) -> int:
     return 0
 
 
+def _kept(out: str, replacing: bool) -> str:
+    """What an interrupted `train --out out` leaves behind, in words."""
+    from patrolbook.train import CheckpointError, load_checkpoint
+
+    if replacing:
+        return f"{out} still holds the previous run (the unfinished replacement was discarded)"
+    try:
+        _, cfg, _, step = load_checkpoint(out)
+    except CheckpointError:
+        return "nothing was kept (no checkpoint had been written yet)"
+    return (f"kept the checkpoint at step {step:,} of {cfg.total_steps:,} in {out} "
+            f"(an unfinished run: evaluate and explain will say so)")
+
+
 def _cmd_evaluate(args) -> int:
     from pathlib import Path
 
-    from patrolbook.evaluate import eval_seeds, evaluate_actor
-    from patrolbook.train import CheckpointError, load_checkpoint
+    from patrolbook.evaluate import (compute_baselines, eval_seeds, evaluate_actor,
+                                     load_scored_run, read_baselines, write_baselines)
+    from patrolbook.storage import check_output_file
 
     try:
         seeds = eval_seeds(args.episodes, args.seed)
-        ac, cfg, env_cfg, step = load_checkpoint(args.dir)
-    except (ValueError, CheckpointError) as e:
+    except ValueError as e:
         raise SystemExit(f"patrolbook evaluate: error: {e}") from None
     run_dir = Path(args.dir) if Path(args.dir).is_dir() else Path(args.dir).parent
     cache = Path(args.baselines_cache) if args.baselines_cache else run_dir / "baselines.json"
-    result = evaluate_actor(ac.actor, env_cfg, seeds, cache=cache)
-    result = {"checkpoint": str(args.dir), "train_seed": cfg.seed, "step": step, **result}
-    print(json.dumps(result))
+    ac, cfg, env_cfg, step, finished = load_scored_run(args.dir, "evaluate")
+    check_output_file(cache, "--baselines-cache")
+    base = read_baselines(cache, env_cfg, seeds)
+    fresh = base is None
+    if fresh:
+        base = compute_baselines(env_cfg, seeds)
+    result = evaluate_actor(ac.actor, env_cfg, seeds, baselines=base)
+    print(json.dumps({"checkpoint": str(args.dir), "train_seed": cfg.seed, "step": step,
+                      "finished": finished, **result}), flush=True)
+    if fresh:  # a side file: written after the result is out
+        write_baselines(cache, env_cfg, seeds, base)
     return 0
 
 
@@ -103,12 +149,17 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("train", help="train a DDPG agent and write a checkpoint")
     p.add_argument("--seed", type=_nonneg_int, required=True, help="training seed (0..89)")
-    p.add_argument("--out", required=True, help="output directory (checkpoint.pt, curve.csv)")
+    p.add_argument("--out", required=True,
+                   help="output directory (checkpoint.pt, curve.csv); if it already holds a "
+                        "run, train refuses unless --overwrite; other files are not touched")
     p.add_argument("--total-steps", type=_positive_int, default=None,
                    help="override TrainConfig.total_steps")
     p.add_argument("--set", type=_assignment, action="append", metavar="FIELD=VALUE",
                    help="override a TrainConfig field (VALUE parsed as JSON, else a string); "
                         "repeatable, e.g. --set gamma=0.9 --set noise=gaussian")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace a run already in --out (the new one is swapped in only "
+                        "when complete)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.set_defaults(func=_cmd_train)
 
@@ -134,8 +185,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one command. An OSError (a path that cannot be read or written) and Ctrl-C end
+    it with one line on stderr: exit status 1 and 130."""
     args = build_parser().parse_args(argv)
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except OSError as e:
+        print(f"patrolbook {args.command}: error: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"patrolbook {args.command}: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

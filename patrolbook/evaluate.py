@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -22,10 +23,12 @@ from patrolbook.baselines import (TUNING_SEEDS, best_constant_speed, constant_po
                                   make_env, mean_return, oracle_policy, random_policy,
                                   rollout)
 from patrolbook.config import PatrolConfig
-from patrolbook.train import _atomic_write_text, actor_policy
+from patrolbook.storage import atomic_write_text
+from patrolbook.train import actor_policy
 
 __all__ = ["EVAL_SEED0", "eval_seeds", "check_eval_seeds", "normalized_score",
-           "baselines_for", "evaluate_actor"]
+           "baselines_for", "read_baselines", "write_baselines", "compute_baselines",
+           "evaluate_actor", "load_scored_run"]
 
 EVAL_SEED0 = 100_000
 """Evaluation seeds are EVAL_SEED0, EVAL_SEED0 + 1, ...: disjoint from training (< 90,000),
@@ -61,41 +64,81 @@ def baselines_for(cfg: PatrolConfig, seeds, cache: str | os.PathLike | None = No
     """Mean returns of oracle, best constant speed and random on ``seeds`` (cached).
 
     The cache is a JSON list of entries keyed by the env config and the seeds; it is
-    rewritten atomically. Returns dict(oracle, const, const_speed, random).
+    rewritten atomically. A cache that is not such a list is reported on stderr and
+    rebuilt. Returns dict(oracle, const, const_speed, random).
     """
     seeds = check_eval_seeds(seeds)
-    key = {"env_config": json.loads(json.dumps(cfg.to_dict())), "seeds": seeds,
-           "tuning_seeds": list(TUNING_SEEDS)}
-    entries = []
-    if cache is not None and Path(cache).exists():
-        try:
-            entries = json.loads(Path(cache).read_text())
-        except (OSError, ValueError):
-            entries = []
+    value = read_baselines(cache, cfg, seeds) if cache is not None else None
+    if value is None:
+        value = compute_baselines(cfg, seeds)
+        if cache is not None:
+            write_baselines(cache, cfg, seeds, value)
+    return value
+
+
+def _cache_key(cfg: PatrolConfig, seeds) -> dict:
+    return {"env_config": json.loads(json.dumps(cfg.to_dict())), "seeds": list(seeds),
+            "tuning_seeds": list(TUNING_SEEDS)}
+
+
+BASELINE_FIELDS = ("oracle", "const", "const_speed", "random")
+
+
+def _read_entries(cache: Path, report: bool = True) -> list[dict]:
+    """The valid cache's entries; [] if it does not exist or is invalid (reported)."""
+    if not cache.exists():
+        return []
+    try:
+        entries = json.loads(cache.read_text())
+        if not isinstance(entries, list):
+            raise ValueError(f"a JSON {type(entries).__name__}, not a list")
         for e in entries:
-            if e.get("key") == key:
-                return e["value"]
+            if not (isinstance(e, dict) and isinstance(e.get("key"), dict)
+                    and isinstance(e.get("value"), dict)
+                    and all(isinstance(e["value"].get(k), (int, float)) for k in BASELINE_FIELDS)):
+                raise ValueError(f"entries must be {{key: {{...}}, value: {{"
+                                 f"{', '.join(BASELINE_FIELDS)}: numbers}}}}")
+    except (OSError, ValueError) as e:
+        if report:
+            print(f"patrolbook: baselines cache {cache} is invalid ({e}); rebuilding it",
+                  file=sys.stderr)
+        return []
+    return entries
+
+
+def read_baselines(cache: str | os.PathLike, cfg: PatrolConfig, seeds) -> dict | None:
+    """The cached baselines of `cfg` on `seeds`, or None."""
+    key = _cache_key(cfg, seeds)
+    return next((e["value"] for e in _read_entries(Path(cache)) if e["key"] == key), None)
+
+
+def write_baselines(cache: str | os.PathLike, cfg: PatrolConfig, seeds, value: dict) -> None:
+    key = _cache_key(cfg, seeds)
+    entries = [e for e in _read_entries(Path(cache), report=False) if e["key"] != key]
+    atomic_write_text(Path(cache), json.dumps(entries + [{"key": key, "value": value}], indent=1))
+
+
+def compute_baselines(cfg: PatrolConfig, seeds) -> dict:
+    seeds = check_eval_seeds(seeds)
     env = make_env(cfg)
     v_const, _, _ = best_constant_speed(cfg, TUNING_SEEDS)
-    value = {
+    return {
         "oracle": mean_return(env, oracle_policy(cfg), seeds),
         "const": mean_return(env, constant_policy(v_const, cfg), seeds),
         "const_speed": v_const,
         "random": float(np.mean([rollout(env, random_policy(s), s).ret for s in seeds])),
     }
-    if cache is not None:
-        entries = [e for e in entries if e.get("key") != key] + [{"key": key, "value": value}]
-        _atomic_write_text(Path(cache), json.dumps(entries, indent=1))
-    return value
 
 
-def evaluate_actor(actor, cfg: PatrolConfig, seeds, cache: str | os.PathLike | None = None) -> dict:
-    """Mean returns of the noise-free actor and the baselines, and the normalized score."""
+def evaluate_actor(actor, cfg: PatrolConfig, seeds, cache: str | os.PathLike | None = None,
+                   baselines: dict | None = None) -> dict:
+    """Mean returns of the noise-free actor and the baselines, and the normalized score.
+    `baselines`, if given, are used instead of ``baselines_for(cfg, seeds, cache)``."""
     seeds = check_eval_seeds(seeds)
     env = make_env(cfg)
     actor.eval()
     r_agent = mean_return(env, actor_policy(actor), seeds)
-    base = baselines_for(cfg, seeds, cache)
+    base = baselines if baselines is not None else baselines_for(cfg, seeds, cache)
     return {
         "episodes": len(seeds),
         "seeds": [seeds[0], seeds[-1]],
@@ -106,3 +149,19 @@ def evaluate_actor(actor, cfg: PatrolConfig, seeds, cache: str | os.PathLike | N
         "random": base["random"],
         "normalized_score": normalized_score(r_agent, base["const"], base["oracle"]),
     }
+
+
+def load_scored_run(path, command: str):
+    """``load_checkpoint(path)`` for a command that scores a run: an unusable checkpoint
+    exits with one line; an unfinished run is reported on stderr. Returns
+    (ActorCritic, TrainConfig, PatrolConfig, step, finished)."""
+    from patrolbook.train import CheckpointError, load_checkpoint
+    try:
+        ac, cfg, env_cfg, step = load_checkpoint(path)
+    except CheckpointError as e:
+        raise SystemExit(f"patrolbook {command}: error: {e}") from None
+    finished = step >= cfg.total_steps
+    if not finished:
+        print(f"patrolbook {command}: warning: {path} holds an unfinished run (checkpoint at "
+              f"step {step:,} of {cfg.total_steps:,})", file=sys.stderr)
+    return ac, cfg, env_cfg, step, finished

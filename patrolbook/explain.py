@@ -33,7 +33,7 @@ from . import gradcam as gc
 from .baselines import make_env, rollout
 from .config import PatrolConfig
 from .env import action_to_speed
-from .evaluate import check_eval_seeds, eval_seeds  # noqa: F401  (re-exported)
+from .evaluate import check_eval_seeds, eval_seeds, load_scored_run  # noqa: F401  (re-exported)
 from .train import actor_policy
 
 
@@ -160,17 +160,20 @@ def register_cli(subparsers) -> None:
 
 
 def _cmd_explain(args) -> int:
-    from .train import CheckpointError, load_checkpoint
+    from .storage import check_output_dir
     try:
         seeds = eval_seeds(args.episodes, args.seed)
-        ac, _, env_cfg, _ = load_checkpoint(args.dir)
-    except (ValueError, CheckpointError) as e:
+    except ValueError as e:
         raise SystemExit(f"patrolbook explain: error: {e}") from None
+    ac, _, env_cfg, _, finished = load_scored_run(args.dir, "explain")
+    if args.figures:
+        check_output_dir(args.figures, "--figures")
     rec = record(ac.actor, seeds, env_cfg)
     result = score(ac.actor, rec, env_cfg)
-    if args.figures:
+    print(json.dumps({"checkpoint": str(args.dir), "seeds": [seeds[0], seeds[-1]],
+                      "finished": finished, **result}), flush=True)
+    if args.figures:  # a side file: written after the result is out
         write_figures(ac.actor, rec, Path(args.figures))
-    print(json.dumps({"checkpoint": str(args.dir), "seeds": [seeds[0], seeds[-1]], **result}))
     return 0
 
 

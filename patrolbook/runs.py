@@ -11,7 +11,11 @@ A run is keyed by everything that determines its weights bit for bit:
 A cache hit prints what training prints, so a chapter's output is the same either way:
 the progress bar (its final state; nbval blanks its volatile rates) and nothing else.
 Runs are written to a temporary folder first and renamed into place when complete, so an
-interrupted run never leaves a half-written entry. `make clean` empties the cache.
+interrupted run never leaves a half-written entry; the temporary folder is removed on
+any exit Python handles, and the next call removes those a killed process left. Each
+entry records the SHA-256 of its files (`digests.json`), checked on every hit: a damaged
+entry is moved aside (reported on stderr) and trained again. `make clean` empties the
+cache.
 """
 
 from __future__ import annotations
@@ -29,11 +33,12 @@ import torch
 
 from .config import PatrolConfig
 from .nets import ActorCritic
-from .train import TrainConfig, load_checkpoint, train
+from .storage import atomic_write_text, file_digest, remove_stale
+from .train import RUN_FILES, TrainConfig, load_checkpoint, train
 
 PACKAGE_DIR = Path(__file__).resolve().parent
-TRAINING_MODULES = ("baselines", "camera", "config", "ddpg", "env", "nets", "reward", "train",
-                    "world")
+TRAINING_MODULES = ("baselines", "camera", "config", "ddpg", "env", "nets", "reward", "storage",
+                    "train", "world")
 """The modules `train` imports, directly or not (a test checks the list is complete)."""
 
 
@@ -73,21 +78,66 @@ def train_cached(cfg: TrainConfig = TrainConfig(), env_cfg: PatrolConfig | None 
     """Train `cfg` on `env_cfg`, or load the identical run from the cache."""
     env_cfg = env_cfg or PatrolConfig()
     final = cache_dir() / f"seed{cfg.seed}-{run_key(cfg, env_cfg)}"
-    trained = not (final / "checkpoint.pt").exists()
+    remove_stale(final.parent, _TMP)
+    damage = entry_damage(final) if final.exists() else None
+    if damage:
+        aside = _move_aside(final)
+        print(f"patrolbook: cached run {final} is damaged ({damage}); moved it to "
+              f"{aside.name} and training it again", file=sys.stderr)
+    trained = not final.exists()
     if trained:
-        tmp = final.with_name(final.name + f".tmp{os.getpid()}")
-        shutil.rmtree(tmp, ignore_errors=True)
-        train(cfg, env_cfg, out_dir=tmp, progress=progress)
-        try:
-            os.replace(tmp, final)
-        except OSError:  # another process finished the same run first: keep theirs
-            if not (final / "checkpoint.pt").exists():
-                raise
-            shutil.rmtree(tmp, ignore_errors=True)
+        _train_entry(final, cfg, env_cfg, progress)
     elif progress:
         _replay_progress(cfg)
     ac, cfg_loaded, env_loaded, _ = load_checkpoint(final, cfg, env_cfg)
     return Run(ac, cfg_loaded, env_loaded, read_curve(final / "curve.csv"), final, trained)
+
+
+_TMP = r"seed\d+-[0-9a-f]{16}\.tmp(\d+)"  # an entry in training; group 1: its pid
+DIGESTS = "digests.json"
+
+
+def _train_entry(final: Path, cfg: TrainConfig, env_cfg: PatrolConfig, progress: bool) -> None:
+    tmp = final.with_name(final.name + f".tmp{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    try:
+        train(cfg, env_cfg, out_dir=tmp, progress=progress)
+        digests = {name: file_digest(tmp / name) for name in RUN_FILES}
+        atomic_write_text(tmp / DIGESTS, json.dumps(digests, indent=1))
+        try:
+            os.replace(tmp, final)
+        except OSError:  # another process finished the same run first: keep theirs
+            if entry_damage(final) is not None:
+                raise
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def entry_damage(entry: Path) -> str | None:
+    """What is wrong with a cache entry (a missing file, a digest that does not match),
+    or None if every file is as it was written."""
+    try:
+        digests = json.loads((entry / DIGESTS).read_text())
+    except (OSError, ValueError):
+        return f"no readable {DIGESTS}"
+    if not isinstance(digests, dict) or set(digests) != set(RUN_FILES):
+        return f"{DIGESTS} does not list {', '.join(RUN_FILES)}"
+    for name, want in digests.items():
+        try:
+            if file_digest(entry / name) != want:
+                return f"{name} has changed since it was written"
+        except OSError as e:
+            return f"{name}: {e.strerror or e}"
+    return None
+
+
+def _move_aside(entry: Path) -> Path:
+    k = 1
+    while entry.with_name(f"{entry.name}.damaged{k}").exists():
+        k += 1
+    aside = entry.with_name(f"{entry.name}.damaged{k}")
+    os.replace(entry, aside)
+    return aside
 
 
 def read_curve(path: Path) -> list[dict]:

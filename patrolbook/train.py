@@ -59,9 +59,10 @@ from __future__ import annotations
 import csv
 import dataclasses
 import io
+import math
 import os
+import shutil
 import sys
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -70,13 +71,16 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from patrolbook.config import PatrolConfig
+from patrolbook.config import PatrolConfig, check_field_types, known_fields
 from patrolbook.ddpg import (GaussianNoise, OUNoise, ReplayBuffer, actor_loss, critic_loss,
                              explore, make_target, soft_update)
 from patrolbook.env import ENV_ID
 from patrolbook.nets import Actor, ActorCritic, Critic, Encoder
+from patrolbook.storage import (DamagedFileError, atomic_write_bytes, atomic_write_text,
+                                check_output_dir, check_torch_file, remove_stale)
 
-__all__ = ["TrainConfig", "TrainResult", "train", "build_actor_critic", "actor_policy",
+__all__ = ["TrainConfig", "TrainResult", "train", "holds_run", "RUN_FILES", "build_actor_critic",
+           "actor_policy",
            "save_checkpoint", "load_checkpoint", "CheckpointError", "VAL_SEED0",
            "CHECKPOINT_FORMAT"]
 
@@ -89,7 +93,8 @@ MAX_TRAIN_SEED = 89  # seed*1000 + k must stay below the tuning seeds (90,000)
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Every hyperparameter of a DDPG run. Validated: a bad value raises ValueError
+    """Every hyperparameter of a DDPG run. Validated: a value of the wrong type raises
+    ``FieldTypeError`` (a TypeError and a ValueError), one out of range ValueError, each
     naming the field."""
 
     seed: int = 0
@@ -155,44 +160,36 @@ class TrainConfig:
     """torch intra-op threads. Measured: 1 beats 2 on a shared 2-core machine."""
 
     def __post_init__(self) -> None:
+        check_field_types(self)
         ints = dict(seed=0, total_steps=1, learning_starts=0, batch_size=1, update_every=1,
                     updates_per_round=0, buffer_capacity=1, c1=1, c2=1, hidden=1,
                     eval_every=0, val_episodes=0, threads=1)
         for name, lo in ints.items():
-            v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < lo:
-                raise ValueError(f"TrainConfig.{name} must be an integer >= {lo}, got {v!r}")
+            if getattr(self, name) < lo:
+                raise ValueError(f"TrainConfig.{name} must be an integer >= {lo}, "
+                                 f"got {getattr(self, name)!r}")
         if self.seed > MAX_TRAIN_SEED:
             raise ValueError(f"TrainConfig.seed must be <= {MAX_TRAIN_SEED} (training episode "
                              f"seeds seed*1000+k stay below 90,000), got {self.seed}")
         floats = dict(gamma=(0.0, 1.0), polyak=(0.0, 1.0), lr_actor=(0.0, None),
                       lr_critic=(0.0, None), reward_scale=(0.0, None),
-                      pre_tanh_penalty=(0.0, None), noise_sigma=(0.0, None), lr_final_fraction=(0.0, 1.0),
-                      ou_theta=(0.0, None), ou_dt=(0.0, None), last_layer_init=(0.0, None))
+                      pre_tanh_penalty=(0.0, None), noise_sigma=(0.0, None),
+                      lr_final_fraction=(0.0, 1.0), ou_theta=(0.0, None), ou_dt=(0.0, None),
+                      last_layer_init=(0.0, None), noise_sigma_final=(0.0, None))
         for name, (lo, hi) in floats.items():
             v = getattr(self, name)
-            if not isinstance(v, (int, float)) or isinstance(v, bool) or not np.isfinite(v):
-                raise ValueError(f"TrainConfig.{name} must be a finite number, got {v!r}")
-            if v < lo or (hi is not None and v > hi):
-                raise ValueError(f"TrainConfig.{name} must be in [{lo}, {hi if hi is not None else 'inf'}], got {v!r}")
+            if v is not None and not (math.isfinite(v) and lo <= v <= (hi or math.inf)):
+                raise ValueError(f"TrainConfig.{name} must be a finite number in "
+                                 f"[{lo}, {hi if hi is not None else 'inf'}], got {v!r}")
         for name in ("lr_actor", "lr_critic", "reward_scale", "ou_theta", "ou_dt"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"TrainConfig.{name} must be positive, got {getattr(self, name)!r}")
-        if self.noise_sigma_final is not None and (
-                not isinstance(self.noise_sigma_final, (int, float))
-                or isinstance(self.noise_sigma_final, bool)
-                or not 0 <= self.noise_sigma_final < float("inf")):
-            raise ValueError(f"TrainConfig.noise_sigma_final must be None or a number >= 0, "
-                             f"got {self.noise_sigma_final!r}")
         if self.deploy not in ("online", "target"):
             raise ValueError(f"TrainConfig.deploy must be 'online' or 'target', got {self.deploy!r}")
         if self.noise not in ("ou", "gaussian"):
             raise ValueError(f"TrainConfig.noise must be 'ou' or 'gaussian', got {self.noise!r}")
         if self.noise == "ou" and self.ou_theta * self.ou_dt >= 2:
             raise ValueError("TrainConfig.ou_theta * ou_dt must be < 2 (else OU diverges)")
-        for name in ("shared_encoder", "layer_norm", "bilinear_critic"):
-            if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"TrainConfig.{name} must be a bool, got {getattr(self, name)!r}")
         if self.learning_starts >= self.total_steps:
             raise ValueError(f"TrainConfig.learning_starts ({self.learning_starts}) must be "
                              f"below total_steps ({self.total_steps})")
@@ -205,11 +202,7 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> "TrainConfig":
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(d) - names
-        if unknown:
-            raise ValueError(f"unknown TrainConfig fields: {sorted(unknown)}")
-        return cls(**d)
+        return cls(**known_fields(cls, d))
 
 
 @dataclass
@@ -259,19 +252,63 @@ def validate(env: gym.Env, actor: Actor, seeds) -> float:
 
 
 # ---------------------------------------------------------------------------- loop
+RUN_FILES = ("curve.csv", "checkpoint.pt")
+"""The files of a run, in the order they are written and swapped in. Other files in a
+run folder (an evaluation's baselines cache, say) are not part of the run."""
+_STAGING = r"\.staging-(\d+)"  # a replacement being trained, inside the old run's folder
+
+
+def holds_run(out_dir: str | os.PathLike) -> bool:
+    return any((Path(out_dir) / name).exists() for name in RUN_FILES)
+
+
 def train(cfg: TrainConfig = TrainConfig(), env_cfg: PatrolConfig | None = None,
-          out_dir: str | os.PathLike | None = None, progress: bool = True) -> TrainResult:
+          out_dir: str | os.PathLike | None = None, progress: bool = True,
+          overwrite: bool = False) -> TrainResult:
     """Run DDPG with `cfg` on `env_cfg`. torch's thread count and determinism flag are
-    set for the run and restored afterwards, so the caller's settings survive it."""
+    set for the run and restored afterwards, so the caller's settings survive it.
+
+    `out_dir` is checked before any work (an OSError if it cannot be a writable folder).
+    If it holds no run, the run is written there as it goes: checkpoints with their step,
+    so an interrupted run keeps its last one, marked unfinished (step < total_steps). If
+    it holds a run: FileExistsError, unless `overwrite`; then the new run is staged in a
+    folder inside it and swapped in only when complete, so the old run is never replaced
+    by a partial one. Other files in `out_dir` are never touched.
+    """
+    write_dir = _write_dir(Path(out_dir), overwrite) if out_dir is not None else None
+    staged = write_dir is not None and write_dir != Path(out_dir)
     threads, deterministic = torch.get_num_threads(), torch.are_deterministic_algorithms_enabled()
+    bar = _progress(cfg.total_steps, progress)
     try:
-        return _train(cfg, env_cfg or PatrolConfig(), out_dir, progress)
+        res = _train(cfg, env_cfg or PatrolConfig(), write_dir, bar)
+        if staged:
+            for name in RUN_FILES:
+                os.replace(write_dir / name, Path(out_dir) / name)
+            res.checkpoint = Path(out_dir) / "checkpoint.pt"
+        return res
     finally:
+        if bar is not None:  # also when interrupted: the bar's line ends before any message
+            bar.close()
         torch.set_num_threads(threads)
         torch.use_deterministic_algorithms(deterministic)
+        if staged:
+            shutil.rmtree(write_dir, ignore_errors=True)
 
 
-def _train(cfg: TrainConfig, env_cfg: PatrolConfig, out_dir, progress: bool) -> TrainResult:
+def _write_dir(out: Path, overwrite: bool) -> Path:
+    """`out`, or a staging folder inside it if it holds a run that may be replaced."""
+    check_output_dir(out, "out_dir")
+    remove_stale(out, _STAGING)  # left by a replacement that was killed
+    if not holds_run(out):
+        return out
+    if not overwrite:
+        found = ", ".join(n for n in RUN_FILES if (out / n).exists())
+        raise FileExistsError(f"{out} already holds a run ({found}); replace it with "
+                              f"overwrite=True (command line: --overwrite)")
+    return out / f".staging-{os.getpid()}"
+
+
+def _train(cfg: TrainConfig, env_cfg: PatrolConfig, out_dir, bar) -> TrainResult:
     t_start = time.perf_counter()
     timing = dict(env=0.0, act=0.0, buffer=0.0, update=0.0, eval=0.0, env_steps=0, updates=0)
 
@@ -300,7 +337,6 @@ def _train(cfg: TrainConfig, env_cfg: PatrolConfig, out_dir, progress: bool) -> 
     val_returns: list[float] = []
     episode, ep_ret = 0, 0.0
     loss_q_val = loss_pi_val = float("nan")
-    bar = _progress(cfg.total_steps, progress)
 
     obs, info = env.reset(seed=cfg.seed * 1000 + episode)
     for t in range(cfg.total_steps):
@@ -400,11 +436,11 @@ def _train(cfg: TrainConfig, env_cfg: PatrolConfig, out_dir, progress: bool) -> 
 
 
 def _write_run(out: Path, ac, targ, cfg, env_cfg, step: int, curve) -> Path:
-    """Checkpoint and learning curve, each written atomically."""
+    """Learning curve, then checkpoint, each written atomically: a checkpoint of the last
+    step implies the whole curve is on disk."""
     out.mkdir(parents=True, exist_ok=True)
-    ckpt = save_checkpoint(out / "checkpoint.pt", ac, cfg, env_cfg, step=step, target=targ)
-    _atomic_write_text(out / "curve.csv", _curve_csv(curve))
-    return ckpt
+    atomic_write_text(out / "curve.csv", _curve_csv(curve))
+    return save_checkpoint(out / "checkpoint.pt", ac, cfg, env_cfg, step=step, target=targ)
 
 
 def _last(curve, kind):
@@ -439,28 +475,6 @@ class CheckpointError(ValueError):
     """The file is not a patrolbook checkpoint, or its configs do not match."""
 
 
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the usual file mode
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    _atomic_write_bytes(path, text.encode("utf-8"))
-
-
 def save_checkpoint(path, ac: ActorCritic, cfg: TrainConfig, env_cfg: PatrolConfig,
                     step: int, target: ActorCritic | None = None) -> Path:
     """Online (and target) weights + both configs as plain dicts, written atomically."""
@@ -475,7 +489,7 @@ def save_checkpoint(path, ac: ActorCritic, cfg: TrainConfig, env_cfg: PatrolConf
     }
     buf = io.BytesIO()
     torch.save(payload, buf)
-    _atomic_write_bytes(Path(path), buf.getvalue())
+    atomic_write_bytes(Path(path), buf.getvalue())
     return Path(path)
 
 
@@ -485,8 +499,10 @@ def load_checkpoint(path, expect_train_config: TrainConfig | None = None,
 
     ``which``: "deploy" (the weights ``TrainConfig.deploy`` names), "online" or "target".
 
-    Raises CheckpointError if the file is not a patrolbook checkpoint, or if an expected
-    config is given and differs (the differing fields are named).
+    Raises CheckpointError if the file is truncated or corrupted, is not a patrolbook
+    checkpoint, holds a NaN or infinite weight (the tensor is named), or if an expected
+    config is given and differs (the differing fields are named). A checkpoint whose
+    ``step`` is below ``TrainConfig.total_steps`` is from an unfinished run.
     """
     path = Path(path)
     if path.is_dir():
@@ -495,8 +511,12 @@ def load_checkpoint(path, expect_train_config: TrainConfig | None = None,
         raise CheckpointError(f"no checkpoint at {path}: train first "
                               f"(python -m patrolbook train --seed 0 --out DIR)")
     try:
+        check_torch_file(path)
+    except DamagedFileError as e:
+        raise CheckpointError(f"{e}: not a patrolbook checkpoint that can be loaded") from None
+    try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # not a torch file, or a pickle with code in it
+    except Exception as e:  # a pickle with code in it, or not a torch payload
         raise CheckpointError(f"{path} is not a patrolbook checkpoint "
                               f"(torch.load(weights_only=True) failed: {e.__class__.__name__})") from e
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
@@ -520,6 +540,7 @@ def load_checkpoint(path, expect_train_config: TrainConfig | None = None,
         raise ValueError(f"which must be 'deploy', 'online' or 'target', got {which!r}")
     if which == "deploy":
         which = cfg.deploy
+    _check_finite(path, payload)
     ac = build_actor_critic(cfg)
     try:
         ac.load_state_dict(payload["state_dict" if which == "online" else "target_state_dict"])
@@ -527,3 +548,12 @@ def load_checkpoint(path, expect_train_config: TrainConfig | None = None,
         raise CheckpointError(f"{path}: weights do not fit the configured networks: {e}") from e
     ac.eval()
     return ac, cfg, env_cfg, int(payload.get("step", 0))
+
+
+def _check_finite(path: Path, payload: dict) -> None:
+    for key in ("state_dict", "target_state_dict"):
+        for name, t in (payload.get(key) or {}).items():
+            if isinstance(t, torch.Tensor) and t.is_floating_point() and not t.isfinite().all():
+                n = int((~t.isfinite()).sum())
+                raise CheckpointError(f"{path}: {key}[{name!r}] holds {n} non-finite value(s) "
+                                      f"(NaN or inf): not a usable checkpoint")

@@ -1,0 +1,129 @@
+"""Files that must not be lost or trusted blindly.
+
+- `atomic_write_bytes` / `atomic_write_text`: a reader sees the old file or the new one,
+  never half of one (temp file in the same folder, fsync, `os.replace`);
+- `check_torch_file`: a torch zip that is truncated or whose bytes changed is refused
+  with an error saying which, before `torch.load` sees it;
+- `check_output_dir` / `check_output_file`: an output path is checked before the work
+  that fills it starts, not after;
+- `file_digest`, `remove_stale`: what the run cache needs to verify its entries and to
+  clean the temporary folders a killed process left.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import re
+import shutil
+import tempfile
+import zipfile
+from pathlib import Path
+
+
+class DamagedFileError(ValueError):
+    """A file that is truncated, corrupted or not of the expected kind."""
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+    try:
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the usual file mode
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def file_digest(path: str | os.PathLike) -> str:
+    """SHA-256 of the file's bytes, hex."""
+    with open(path, "rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()
+
+
+def check_torch_file(path: str | os.PathLike) -> None:
+    """Raise DamagedFileError unless `path` is a whole torch zip whose members' CRC-32
+    checksums (written by ``torch.save``) all match."""
+    path = Path(path)
+    try:
+        with zipfile.ZipFile(path) as z:
+            bad = z.testzip()
+    except (zipfile.BadZipFile, EOFError):
+        with open(path, "rb") as f:
+            head = f.read(4)
+        raise DamagedFileError(f"{path} is truncated (its zip directory is missing)"
+                               if head == b"PK\x03\x04" or not head
+                               else f"{path} is not a torch file (not a zip archive)") from None
+    except zipfile.LargeZipFile as e:
+        raise DamagedFileError(f"{path}: {e}") from None
+    if bad is not None:
+        raise DamagedFileError(f"{path} is corrupted: the checksum of {bad} does not match")
+
+
+def _nearest_existing(path: Path) -> Path:
+    while not path.exists() and path != path.parent:
+        path = path.parent
+    return path
+
+
+def check_output_dir(path: str | os.PathLike, what: str) -> Path:
+    """`path` is, or can be created as, a writable folder; else an OSError naming `what`."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise NotADirectoryError(f"{what} {path} is a file, not a directory")
+    base = _nearest_existing(path.absolute())
+    if not base.is_dir():
+        raise NotADirectoryError(f"{what} {path}: {base} is a file, not a directory")
+    if not os.access(base, os.W_OK | os.X_OK):
+        raise PermissionError(f"{what} {path}: {base} is not writable")
+    return path
+
+
+def check_output_file(path: str | os.PathLike, what: str) -> Path:
+    """`path` names a file that can be written into an existing, writable folder."""
+    path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(f"{what} {path} is a directory, not a file")
+    parent = path.absolute().parent
+    if not parent.is_dir():
+        raise FileNotFoundError(f"{what} {path}: directory {parent} does not exist")
+    if not os.access(parent, os.W_OK | os.X_OK) or (path.exists()
+                                                    and not os.access(path, os.W_OK)):
+        raise PermissionError(f"{what} {path} is not writable")
+    return path
+
+
+def pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # alive, another user's
+        return True
+    return True
+
+
+def remove_stale(folder: str | os.PathLike, pattern: str) -> list[Path]:
+    """Delete the entries of `folder` whose name fully matches `pattern`, a regex whose
+    group 1 is the id of the process that made them, if that process is gone."""
+    folder, gone = Path(folder), []
+    if not folder.is_dir():
+        return gone
+    for p in folder.iterdir():
+        m = re.fullmatch(pattern, p.name)
+        if m and int(m.group(1)) != os.getpid() and not pid_alive(int(m.group(1))):
+            shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
+            gone.append(p)
+    return gone

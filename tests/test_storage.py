@@ -1,0 +1,72 @@
+"""Checked reads and checked output paths (patrolbook.storage), on real damaged files."""
+
+from __future__ import annotations
+
+import pickle
+
+import pytest
+import torch
+
+from patrolbook.storage import (DamagedFileError, check_output_dir, check_output_file,
+                                check_torch_file)
+from patrolbook.config import PatrolConfig
+from patrolbook.train import (CheckpointError, TrainConfig, build_actor_critic, load_checkpoint,
+                              save_checkpoint)
+
+
+@pytest.fixture
+def torch_file(tmp_path):
+    path = tmp_path / "w.pt"
+    torch.save({"w": torch.arange(1000.0)}, path)
+    return path
+
+
+def test_a_whole_torch_file_passes(torch_file):
+    check_torch_file(torch_file)
+
+
+@pytest.mark.parametrize("damage, words", [
+    (lambda b: b[: len(b) // 2], "is truncated"),
+    (lambda b: b"", "is truncated"),
+    (lambda b: b[:600] + bytes(x ^ 0xFF for x in b[600:664]) + b[664:], "is corrupted"),
+    (lambda b: b"just text, not a zip", "is not a torch file"),
+])
+def test_damaged_torch_files_are_refused_saying_which(torch_file, damage, words):
+    torch_file.write_bytes(damage(torch_file.read_bytes()))
+    with pytest.raises(DamagedFileError, match=words):
+        check_torch_file(torch_file)
+
+
+def test_load_checkpoint_names_a_non_finite_tensor_and_still_refuses_pickled_code(tmp_path, capfd):
+    cfg = TrainConfig(total_steps=40, learning_starts=20, c1=4, c2=4, hidden=8)
+    ac = build_actor_critic(cfg)
+    with torch.no_grad():
+        ac.state_dict()["critic.head.0.bias"][1] = float("inf")
+    save_checkpoint(tmp_path / "checkpoint.pt", ac, cfg, PatrolConfig(), step=40)
+    with pytest.raises(CheckpointError,
+                       match=r"state_dict\['critic.head.0.bias'\] holds 1 non-finite"):
+        load_checkpoint(tmp_path)
+
+    class Evil:
+        def __reduce__(self):
+            return (print, ("pwned",))
+    torch.save({"format": "x", "evil": Evil()}, tmp_path / "evil.pt", pickle_module=pickle)
+    with pytest.raises(CheckpointError, match="weights_only"):
+        load_checkpoint(tmp_path / "evil.pt")
+    assert "pwned" not in capfd.readouterr().out  # the pickled code never ran
+
+
+def test_output_paths(tmp_path):
+    a_file = tmp_path / "f"
+    a_file.write_text("x")
+    assert check_output_dir(tmp_path / "new" / "deeper", "--out") == tmp_path / "new" / "deeper"
+    assert not (tmp_path / "new").exists()  # checked, not created
+    with pytest.raises(NotADirectoryError, match="--out .* is a file"):
+        check_output_dir(a_file, "--out")
+    with pytest.raises(NotADirectoryError, match="is a file"):
+        check_output_dir(a_file / "sub", "--out")
+    check_output_file(a_file, "--cache")
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        check_output_file(tmp_path / "missing" / "b.json", "--cache")
+    with pytest.raises(IsADirectoryError, match="--cache"):
+        check_output_file(tmp_path, "--cache")

@@ -4,12 +4,15 @@ import gymnasium as gym
 
 from . import repro  # noqa: F401  (seeding and the CPU code path, used by every chapter)
 from .config import PatrolConfig
-from .env import ENV_ID, PatrolAisleEnv
+from .env import ENV_ID, ENV_ID_V1, PatrolAisleEnv, PhysicalPatrolAisleEnv
 
-__all__ = ["ENV_ID", "PatrolAisleEnv", "PatrolConfig"]
+__all__ = ["ENV_ID", "ENV_ID_V1", "PatrolAisleEnv", "PhysicalPatrolAisleEnv", "PatrolConfig"]
 __version__ = "0.1.0"
 
 if ENV_ID not in gym.registry:
     # no max_episode_steps: the env truncates itself at cfg.horizon
     gym.register(id=ENV_ID, entry_point="patrolbook.env:PatrolAisleEnv",
+                 disable_env_checker=False, order_enforce=True)
+if ENV_ID_V1 not in gym.registry:
+    gym.register(id=ENV_ID_V1, entry_point="patrolbook.env:PhysicalPatrolAisleEnv",
                  disable_env_checker=False, order_enforce=True)

@@ -37,6 +37,10 @@ class PatrolConfig:
     """Slowest patrol speed, m/s (action -1)."""
     v_max: float = 2.0
     """Fastest patrol speed, m/s (action +1)."""
+    a_max: float = 0.5
+    """Largest acceleration and braking of the robot, m/s^2: the speed changes by at most
+    a_max / fps per frame. Used by the physical patrol (PatrolAisle-v1) only; the
+    memoryless one (v0) sets any commanded speed at once."""
 
     # --- the reward (the paper's Eq. 2) --------------------------------------------
     e_d: float = 0.013
@@ -85,6 +89,7 @@ class PatrolConfig:
                         "slow_radius")
         _check_positive(self, "frame_size", "horizon", "physics_substeps")
         _check_nonnegative(self, "v_min", "zone_gap", "n_zones", "n_wanderers")
+        _check_positive(self, "a_max")
         if self.v_min >= self.v_max:
             raise ValueError(f"v_min ({self.v_min}) must be below v_max ({self.v_max}), m/s")
         if self.frame_size < 8:

@@ -145,3 +145,57 @@ class PatrolAisleEnv(gym.Env):
     def render_frame(self, exclude=()) -> np.ndarray:
         """The current frame re-rendered without the people in `exclude` (same world state)."""
         return self.camera.frame(self.world, exclude=exclude)
+
+
+# --- the physical patrol: bounded acceleration -------------------------------------------
+ENV_ID_V1 = "patrolbook/PatrolAisle-v1"
+
+
+def accelerate(v: float, v_cmd: float, cfg: PatrolConfig) -> float:
+    """The speed after one frame: v' = v + clip(v_cmd - v, -a_max/fps, +a_max/fps), m/s."""
+    dv = cfg.a_max / cfg.fps
+    return v + min(max(v_cmd - v, -dv), dv)
+
+
+class PhysicalPatrolAisleEnv(PatrolAisleEnv):
+    """The patrol with inertia: the action commands a speed that the robot approaches by at
+    most `a_max / fps` per frame (`accelerate`). Everything else is v0's.
+
+    - Episodes start at `v_min`. Eq. 2 scores the new speed v' on the frame it was chosen
+      on; then the robot moves v'/fps. At the aisle's ends it turns back keeping |v'|.
+    - Observation: `{"image": (n, n, 3) uint8 frame, "speed": (1,) float32 actual speed in
+      m/s}`, the layout Stable-Baselines3's `MultiInputPolicy` takes.
+    - `info` is v0's, with `speed` the actual speed (v_min at reset) and `commanded_speed`
+      the speed the action asked for (v_min at reset, before any command).
+    """
+
+    def __init__(self, config: PatrolConfig | None = None, render_mode: str | None = None,
+                 **overrides):
+        super().__init__(config, render_mode, **overrides)
+        n, c = self.cfg.frame_size, self.cfg
+        self.observation_space = gym.spaces.Dict({
+            "image": gym.spaces.Box(0, 255, (n, n, 3), np.uint8),
+            "speed": gym.spaces.Box(c.v_min, c.v_max, (1,), np.float32)})
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        image, _ = super().reset(seed=seed, options=options)
+        self.v = self.cfg.v_min
+        return self._dict_obs(image), self._info_v1(self.v)
+
+    def step(self, action):
+        if self.world is None:
+            raise RuntimeError("call reset() before step()")
+        c = self.cfg
+        v_cmd = action_to_speed(validate_action(action), c)
+        self.v = accelerate(self.v, v_cmd, c)
+        r = float(reward(self._e_f, self.v, c.e_d, c.fps, c.w_fov))  # E_f of the frame v' was chosen on
+        self.world.step(self.v)
+        self.t += 1
+        obs = self._dict_obs(self._observe())
+        return obs, r, False, self.t >= c.horizon, self._info_v1(v_cmd)
+
+    def _dict_obs(self, image: np.ndarray) -> dict:
+        return {"image": image, "speed": np.array([self.v], np.float32)}
+
+    def _info_v1(self, v_cmd: float) -> dict:
+        return {**self._info(speed=self.v), "commanded_speed": v_cmd}

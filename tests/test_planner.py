@@ -1,0 +1,154 @@
+"""The hindsight-optimal planner and the references on the physical patrol (v1)."""
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import patrolbook
+from patrolbook import planner, references
+from patrolbook.baselines import (causal_policy, constant_policy, greedy_policy, make_env,
+                                  rollout)
+from patrolbook.config import PatrolConfig
+from patrolbook.env import ENV_ID_V1
+from patrolbook.reward import entropy, reward
+
+CFG = PatrolConfig()
+SHORT = CFG.replace(horizon=150)  # long enough to meet a crowd: a plan has to brake
+SEED = 100_003
+
+
+@pytest.fixture(scope="module")
+def field():
+    return planner.entropy_field(SHORT, SEED)
+
+
+@pytest.fixture(scope="module")
+def plan(field):
+    return planner.optimal_plan(SHORT, SEED, E=field)
+
+
+def test_window_entropies_equal_entropy_of_each_window():
+    rng = np.random.default_rng(0)
+    g = rng.integers(0, 256, (8, 40)).astype(np.uint8)
+    g[:, 10:20] = 7  # long runs of one level, as on the floor
+    rgb = np.repeat(g[:, :, None], 3, axis=2)  # grey RGB: gray() returns g itself
+    got = planner.window_entropies(g, 8)
+    want = [entropy(np.ascontiguousarray(rgb[:, c:c + 8])) for c in range(40 - 8 + 1)]
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+
+
+def test_frame_entropies_equal_the_camera_at_every_position():
+    """Every footprint position, on frames with people crossing the footprint's edges."""
+    env = gym.make(ENV_ID_V1)
+    env.reset(seed=SEED)
+    world, camera = env.unwrapped.world, env.unwrapped.camera
+    crossings = 0
+    for t in range(121):
+        if t % 60 == 0:
+            E = planner.frame_entropies(camera, world)
+            c0, _ = planner._crossed_edges(camera, world, len(E))
+            crossings += len(c0)
+            for c in range(len(E)):
+                world.robot.position = (CFG.w_fov / 2 + c / CFG.px_per_m, world.rail_y)
+                assert camera.origin(world)[0] == c
+                assert E[c] == pytest.approx(entropy(camera.frame(world)), abs=1e-12)
+        world.step(0.0)
+    assert crossings > 100  # the edge-band redraw was exercised
+
+
+def test_field_equals_the_env_entropy_at_the_robots_positions(field):
+    env = gym.make(ENV_ID_V1, config=SHORT)
+    obs, info = env.reset(seed=SEED)
+    rng = np.random.default_rng(0)
+    for t in range(SHORT.horizon):
+        c0, _ = env.unwrapped.camera.origin(env.unwrapped.world)
+        assert field[t, c0] == pytest.approx(info["entropy"], abs=1e-12)
+        obs, _, _, _, info = env.step(rng.uniform(-1, 1, 1).astype(np.float32))
+
+
+def test_plan_replayed_in_the_env_earns_what_the_planner_reports(plan):
+    env = gym.make(ENV_ID_V1, config=SHORT)
+    _, info = env.reset(seed=SEED)
+    rewards = []
+    for t, a in enumerate(plan.actions(SHORT)):
+        assert info["position"] == plan.positions[t]
+        _, r, _, _, info = env.step(a)
+        assert info["speed"] == plan.speeds[t]
+        rewards.append(r)
+    np.testing.assert_allclose(rewards, plan.rewards, rtol=0, atol=1e-12)
+    assert sum(rewards) == pytest.approx(plan.ret, abs=1e-9)
+
+
+def test_plan_respects_the_acceleration_limit(plan):
+    step = SHORT.a_max / SHORT.fps
+    dv = np.diff(np.concatenate([[SHORT.v_min], plan.speeds]))
+    assert np.all(np.abs(dv) <= step + 1e-12)
+    assert np.all((plan.speeds >= SHORT.v_min) & (plan.speeds <= SHORT.v_max))
+    assert dv.min() < -step / 2  # it brakes somewhere: the limit is in play
+
+
+def test_optimum_beats_greedy_causal_and_constant_on_the_same_episode(plan):
+    env = make_env(SHORT, ENV_ID_V1)
+    for policy in (greedy_policy(SHORT), causal_policy(SHORT), constant_policy(0.5, SHORT)):
+        assert rollout(env, policy, SEED).ret <= plan.ret + 1e-9
+    assert rollout(env, greedy_policy(SHORT), SEED).ret < plan.ret - 0.01
+
+
+def test_uniform_floor_optimum_is_the_full_acceleration_ramp():
+    """On a floor of one entropy everywhere the best plan accelerates at a_max until it
+    reaches the oracle speed, then holds it: the return is known in closed form."""
+    cfg = CFG.replace(horizon=60)
+    e_f = cfg.e_d * cfg.fps * cfg.w_fov / 1.0  # oracle speed 1.0 m/s
+    E = np.full((cfg.horizon, 577), e_f)
+    plan = planner.optimal_plan(cfg, 0, E=E)
+    v = np.minimum(cfg.v_min + cfg.a_max / cfg.fps * np.arange(1, cfg.horizon + 1), 1.0)
+    want = reward(e_f, v, cfg.e_d, cfg.fps, cfg.w_fov).sum()
+    assert plan.ret == pytest.approx(want, abs=1e-9)
+    np.testing.assert_allclose(plan.speeds, v, atol=1e-9)
+
+
+def test_grid_respects_the_limit_and_validates():
+    for m in (1, 2, 3):
+        grid = planner.Grid.make(CFG, planner.DS, m)
+        dv = np.diff(grid.speeds)
+        assert grid.speeds[0] == CFG.v_min and grid.speeds[-1] == CFG.v_max
+        assert grid.reach >= m and grid.reach * dv.max() <= CFG.a_max / CFG.fps + 1e-12
+        assert grid.n_cells * grid.ds == pytest.approx(2 * (CFG.aisle_length - CFG.w_fov))
+    with pytest.raises(ValueError, match="ds"):
+        planner.Grid.make(CFG, 0.0)
+    with pytest.raises(ValueError, match="levels_per_step"):
+        planner.Grid.make(CFG, planner.DS, 0)
+
+
+def test_fold_reflects_at_the_ends():
+    x_min, x_max = CFG.w_fov / 2, CFG.aisle_length - CFG.w_fov / 2
+    trip = 2 * (x_max - x_min)
+    np.testing.assert_allclose(planner.fold(np.array([0.0, 1.0, trip / 2, trip / 2 + 1, trip]), CFG),
+                               [x_min, x_min + 1, x_max, x_max - 1, x_min])
+
+
+def test_references_cached_per_seed(tmp_path, monkeypatch):
+    cfg = CFG.replace(horizon=40)
+    cache = tmp_path / "refs.json"
+    first = references.physical_references(cfg, [SEED], cache)
+    assert set(first["returns"]) == set(references.POLICIES)
+    assert first["normalized"]["optimum"] == 1.0 and first["normalized"]["const"] == 0.0
+    assert first["returns"]["greedy"][0] <= first["returns"]["optimum"][0] + 1e-9
+    entries = json.loads(cache.read_text())
+    assert {e["seed"] for e in entries} == {"const", SEED}
+
+    def fail(*args, **kwargs):
+        raise AssertionError("recomputed a cached reference")
+    monkeypatch.setattr(references, "optimal_plan", fail)
+    monkeypatch.setattr(references, "best_constant_speed", fail)
+    assert references.physical_references(cfg, [SEED], cache) == first
+    with pytest.raises(AssertionError, match="recomputed"):  # another config is another key
+        references.physical_references(cfg.replace(a_max=1.0), [SEED], cache)
+    with pytest.raises(ValueError, match="seeds"):
+        references.physical_references(cfg, [-1], cache)
+
+
+def test_env_ids():
+    assert patrolbook.ENV_ID_V1 == "patrolbook/PatrolAisle-v1" == ENV_ID_V1

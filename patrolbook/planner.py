@@ -391,7 +391,9 @@ def optimal_plan(cfg: PatrolConfig, seed: int, ds: float = DS,
     grid: halving ds and the speed step changes its return by under 1 % at the defaults).
 
     Contract: replaying `plan.actions(cfg)` in `gym.make(ENV_ID_V1, config=cfg)` after
-    `reset(seed=seed)` earns `plan.rewards` step by step (up to float rounding)."""
+    `reset(seed=seed)` visits `plan.positions` at `plan.speeds` and earns `plan.rewards`
+    step by step (up to float rounding of E). Pass `E = entropy_field(cfg, seed)` to reuse
+    a field. Memory: V is (horizon + 1) x cells x levels float32, 230 MB at the defaults."""
     E = entropy_field(cfg, seed) if E is None else E
     grid = Grid.make(cfg, ds, levels_per_step)
     return forward(E, backward(E, cfg, grid), cfg, grid, seed)

@@ -4,9 +4,8 @@
   the frame's entropy; no learned agent is ever given this);
 - a **constant** speed, and the best constant speed found by a grid search on tuning seeds;
 - **random** actions;
-- on the physical patrol (v1), the **greedy** policy under the acceleration limit and a
-  **causal** reference that reads only the frame and its speed (the hindsight optimum is
-  in `planner`).
+- on the physical patrol (v1), the **greedy** policy under the acceleration limit (the
+  causal reference and the hindsight optimum are in `references` and `planner`).
 
 They bracket what the trained agent achieves: the normalized score puts the best constant
 speed at 0 and the oracle at 1.
@@ -22,7 +21,6 @@ import numpy as np
 
 from .config import PatrolConfig
 from .env import ENV_ID, speed_to_action
-from .reward import gray, oracle_speed
 
 Policy = Callable[[np.ndarray, dict], np.ndarray]
 """A policy maps (observation, info) to an action of shape (1,) in [-1, 1]."""
@@ -143,47 +141,4 @@ def greedy_policy(cfg: PatrolConfig) -> Policy:
         v = info["speed"]
         return np.array([speed_to_action(min(max(info["oracle_speed"], v - step), v + step),
                                          cfg)])
-    return act
-
-
-CAUSAL_BAND = 16
-"""Leading columns whose continuation the causal reference assumes, pixels (1 m)."""
-
-
-def causal_policy(cfg: PatrolConfig, band: int = CAUSAL_BAND,
-                  knows_direction: bool = False) -> Policy:
-    """A planner that sees what a v1 agent sees, the frame and its own speed, and states a
-    prior about the floor it cannot see: the crowd at the leading edge continues (the
-    unseen floor repeats the leading `band` columns).
-
-    From the frame so extended it predicts the oracle speed v*(d) of the frame d metres
-    ahead (d = 0 .. w_fov, one column apart) and commands the fastest speed from which it
-    can still brake to every v*(d) in time: min_d sqrt(v*(d)^2 + 2 a_max d).
-
-    The frame does not show which way the robot drives. Unless `knows_direction` (then it
-    reads `info["direction"]`, which the agent's observation does not carry), both edges
-    lead: it takes the lower command of the two.
-    """
-    # imported here: training imports this module, and needs no planner (runs.py keys a
-    # run on the source of the modules training imports)
-    from .planner import window_entropies
-
-    n = cfg.frame_size
-    if not 1 <= band <= n:
-        raise ValueError(f"band must be 1..frame_size ({n}) columns, got {band}")
-    d = np.arange(n + 1) / cfg.px_per_m  # look-ahead distances, m
-
-    def command(g):  # g: grey frame, travel to the right
-        ahead = np.tile(g[:, n - band:], (1, -(-n // band)))[:, :n]
-        e = window_entropies(np.concatenate([g, ahead], axis=1), n)
-        v_star = oracle_speed(e, cfg.e_d, cfg.fps, cfg.w_fov, cfg.v_min, cfg.v_max)
-        return float(np.min(np.sqrt(v_star ** 2 + 2 * cfg.a_max * d)))
-
-    def act(obs, info):
-        g = gray(obs["image"])
-        if knows_direction:
-            v_cmd = command(g if info["direction"] > 0 else g[:, ::-1])
-        else:
-            v_cmd = min(command(g), command(g[:, ::-1]))
-        return np.array([speed_to_action(min(v_cmd, cfg.v_max), cfg)])
     return act

@@ -4,7 +4,8 @@ On the same episodes (one seed = one episode, `env.reset(seed=seed)`):
 
 - **optimum**: the hindsight-optimal plan of `planner.optimal_plan` (it sees the future
   floor), replayed in the env;
-- **causal**: `baselines.causal_policy`, which reads only the frame and its speed;
+- **causal**: `causal_policy` (defined here: training needs neither it nor the planner),
+  which reads only the frame and its speed and states a prior about the unseen floor;
 - **greedy**: `baselines.greedy_policy`, the frame's oracle speed under the limit;
 - **const**: the best constant speed, chosen on `baselines.TUNING_SEEDS` in v1;
 - **random**: `baselines.random_policy(seed)`.
@@ -26,18 +27,58 @@ from pathlib import Path
 
 import numpy as np
 
-from .baselines import (CAUSAL_BAND, TUNING_SEEDS, best_constant_speed, causal_policy,
-                        constant_policy, greedy_policy, make_env, random_policy, rollout)
+from .baselines import (TUNING_SEEDS, Policy, best_constant_speed, constant_policy,
+                        greedy_policy, make_env, random_policy, rollout)
 from .config import PatrolConfig
-from .env import ENV_ID_V1
+from .env import ENV_ID_V1, speed_to_action
 from .evaluate import normalized_score
-from .planner import DS, LEVELS_PER_STEP, optimal_plan
+from .planner import DS, LEVELS_PER_STEP, optimal_plan, window_entropies
+from .reward import gray, oracle_speed
 from .train import _atomic_write_text
 
 POLICIES = ("optimum", "causal", "greedy", "const", "random")
-CODE_MODULES = ("baselines", "camera", "config", "env", "planner", "reward", "world")
+CODE_MODULES = ("baselines", "camera", "config", "env", "planner", "references", "reward",
+                "world")
 """The modules whose source determines the references (the cache key hashes them)."""
 _PACKAGE = Path(__file__).resolve().parent
+
+CAUSAL_BAND = 16
+"""Leading columns whose continuation the causal reference assumes, pixels (1 m)."""
+
+
+def causal_policy(cfg: PatrolConfig, band: int = CAUSAL_BAND,
+                  knows_direction: bool = False) -> Policy:
+    """A planner that sees what a v1 agent sees, the frame and its own speed, and states a
+    prior about the floor it cannot see: the crowd at the leading edge continues (the
+    unseen floor repeats the leading `band` columns).
+
+    From the frame so extended it predicts the oracle speed v*(d) of the frame d metres
+    ahead (d = 0 .. w_fov, one column apart) and commands the fastest speed from which it
+    can still brake to every v*(d) in time: min_d sqrt(v*(d)^2 + 2 a_max d).
+
+    The frame does not show which way the robot drives. Unless `knows_direction` (then it
+    reads `info["direction"]`, which the agent's observation does not carry), both edges
+    lead: it takes the lower command of the two.
+    """
+    n = cfg.frame_size
+    if not 1 <= band <= n:
+        raise ValueError(f"band must be 1..frame_size ({n}) columns, got {band}")
+    d = np.arange(n + 1) / cfg.px_per_m  # look-ahead distances, m
+
+    def command(g):  # g: grey frame, travel to the right
+        ahead = np.tile(g[:, n - band:], (1, -(-n // band)))[:, :n]
+        e = window_entropies(np.concatenate([g, ahead], axis=1), n)
+        v_star = oracle_speed(e, cfg.e_d, cfg.fps, cfg.w_fov, cfg.v_min, cfg.v_max)
+        return float(np.min(np.sqrt(v_star ** 2 + 2 * cfg.a_max * d)))
+
+    def act(obs, info):
+        g = gray(obs["image"])
+        if knows_direction:
+            v_cmd = command(g if info["direction"] > 0 else g[:, ::-1])
+        else:
+            v_cmd = min(command(g), command(g[:, ::-1]))
+        return np.array([speed_to_action(min(v_cmd, cfg.v_max), cfg)])
+    return act
 
 
 def cache_key(cfg: PatrolConfig) -> dict:

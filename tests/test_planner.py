@@ -8,8 +8,8 @@ import pytest
 
 import patrolbook
 from patrolbook import planner, references
-from patrolbook.baselines import (causal_policy, constant_policy, greedy_policy, make_env,
-                                  rollout)
+from patrolbook.baselines import constant_policy, greedy_policy, make_env, rollout
+from patrolbook.references import causal_policy
 from patrolbook.config import PatrolConfig
 from patrolbook.env import ENV_ID_V1
 from patrolbook.reward import entropy, reward

@@ -3,7 +3,9 @@
 - the **oracle** drives at the per-frame optimum `v*` (it reads the simulator's ground truth,
   the frame's entropy; no learned agent is ever given this);
 - a **constant** speed, and the best constant speed found by a grid search on tuning seeds;
-- **random** actions.
+- **random** actions;
+- on the physical patrol (v1), the **greedy** policy under the acceleration limit (the
+  causal reference and the hindsight optimum are in `references` and `planner`).
 
 They bracket what the trained agent achieves: the normalized score puts the best constant
 speed at 0 and the oracle at 1.
@@ -68,9 +70,9 @@ def random_policy(seed: int) -> Policy:
     return lambda obs, info: rng.uniform(-1.0, 1.0, size=1).astype(np.float32)
 
 
-def make_env(cfg: PatrolConfig | None = None, **kwargs) -> gym.Env:
-    """`gymnasium.make` of the patrol environment with the given config."""
-    return gym.make(ENV_ID, config=cfg or PatrolConfig(), **kwargs)
+def make_env(cfg: PatrolConfig | None = None, env_id: str = ENV_ID, **kwargs) -> gym.Env:
+    """`gymnasium.make` of the patrol environment `env_id` (v0 unless told) with the config."""
+    return gym.make(env_id, config=cfg or PatrolConfig(), **kwargs)
 
 
 def rollout(env: gym.Env, policy: Policy, seed: int, keep_frames: bool = False,
@@ -113,7 +115,8 @@ def speed_grid(cfg: PatrolConfig, step: float = SPEED_GRID_STEP) -> np.ndarray:
 
 
 def best_constant_speed(cfg: PatrolConfig | None = None, seeds=TUNING_SEEDS,
-                        step: float = SPEED_GRID_STEP) -> tuple[float, np.ndarray, np.ndarray]:
+                        step: float = SPEED_GRID_STEP,
+                        env_id: str = ENV_ID) -> tuple[float, np.ndarray, np.ndarray]:
     """Grid search for the constant speed with the best mean return on `seeds`.
 
     Costs len(grid) * len(seeds) episodes: 36 * 5 = 180 episodes (72,000 steps) at the
@@ -122,7 +125,20 @@ def best_constant_speed(cfg: PatrolConfig | None = None, seeds=TUNING_SEEDS,
     cfg = cfg or PatrolConfig()
     if any(s >= 100_000 for s in seeds):
         raise ValueError("tuning seeds must be below 100,000: evaluation seeds stay unseen")
-    env = make_env(cfg)
+    env = make_env(cfg, env_id)
     grid = speed_grid(cfg, step)
     returns = np.array([mean_return(env, constant_policy(v, cfg), seeds) for v in grid])
     return float(grid[int(np.argmax(returns))]), grid, returns
+
+
+# --- references on the physical patrol (PatrolAisle-v1) ---------------------------------
+def greedy_policy(cfg: PatrolConfig) -> Policy:
+    """Under the acceleration limit, chase the current frame's oracle speed (ground truth,
+    from `info`): v_cmd = clip(v*, v - a_max/fps, v + a_max/fps), v the actual speed."""
+    step = cfg.a_max / cfg.fps
+
+    def act(obs, info):
+        v = info["speed"]
+        return np.array([speed_to_action(min(max(info["oracle_speed"], v - step), v + step),
+                                         cfg)])
+    return act

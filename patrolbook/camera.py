@@ -38,7 +38,7 @@ HEAD = ((25, 25, 25), (60, 40, 25), (105, 105, 105), (250, 220, 40))  # last: a 
 GOODS = ((170, 120, 70), (190, 60, 50), (60, 120, 180), (200, 180, 90), (90, 150, 90))
 LANE_INSET = 0.35  # m from each shelf front; a lane line is one pixel row at camera scale
 HEAD_RATIO = 0.5  # head radius / shoulder radius
-_SHIFT = 4  # cv2 fixed-point bits: sub-pixel positions in 1/16 px
+SUBPIXEL_SHIFT = 4  # cv2 fixed-point bits: sub-pixel positions in 1/16 px
 
 
 class Camera:
@@ -69,10 +69,10 @@ class Camera:
                               & (p[:, 1] > y0 - r) & (p[:, 1] < y0 + w + r))
 
     def _pixels(self, world: World, positions: np.ndarray) -> np.ndarray:
-        """Fixed-point pixel centres (col, row) for cv2, scaled by 2**_SHIFT."""
+        """Fixed-point pixel centres (col, row) for cv2, scaled by 2**SUBPIXEL_SHIFT."""
         _, x0 = self.origin(world)
         uv = (positions - (x0, self.y0)) * self.s - 0.5  # pixel centres sit at +0.5
-        return np.round(uv * (1 << _SHIFT)).astype(np.int64)
+        return np.round(uv * (1 << SUBPIXEL_SHIFT)).astype(np.int64)
 
     # --- rendering ------------------------------------------------------------------
     def frame(self, world: World, exclude=()) -> np.ndarray:
@@ -91,9 +91,9 @@ class Camera:
         p = world.people_positions()
         idx = self.in_view(world, p) if people is None else people
         mask = np.zeros((self.size, self.size), np.uint8)
-        r = int(round(self.cfg.person_radius * self.s * (1 << _SHIFT)))
+        r = int(round(self.cfg.person_radius * self.s * (1 << SUBPIXEL_SHIFT)))
         for (u, v) in self._pixels(world, p[idx]):
-            cv2.circle(mask, (int(u), int(v)), r, 1, -1, cv2.LINE_8, _SHIFT)
+            cv2.circle(mask, (int(u), int(v)), r, 1, -1, cv2.LINE_8, SUBPIXEL_SHIFT)
         return mask.astype(bool)
 
     def person_masks(self, world: World) -> tuple[np.ndarray, np.ndarray]:
@@ -104,13 +104,13 @@ class Camera:
         return idx, masks
 
     def _draw_people(self, img, world: World, p, idx, line) -> None:
-        r = self.cfg.person_radius * self.s * (1 << _SHIFT)
+        r = self.cfg.person_radius * self.s * (1 << SUBPIXEL_SHIFT)
         uv = self._pixels(world, p[idx]) if len(idx) else ()
         for i, (u, v) in zip(idx, uv):
             body, head = person_colours(world.kind[i], world.look[i])
             c = (int(u), int(v))
-            cv2.circle(img, c, int(round(r)), body, -1, line, _SHIFT)
-            cv2.circle(img, c, int(round(r * HEAD_RATIO)), head, -1, line, _SHIFT)
+            cv2.circle(img, c, int(round(r)), body, -1, line, SUBPIXEL_SHIFT)
+            cv2.circle(img, c, int(round(r * HEAD_RATIO)), head, -1, line, SUBPIXEL_SHIFT)
 
 
 def person_colours(kind: int, look: int) -> tuple[tuple, tuple]:

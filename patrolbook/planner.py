@@ -33,7 +33,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from .camera import _SHIFT, HEAD_RATIO, Camera, person_colours
+from .camera import SUBPIXEL_SHIFT, HEAD_RATIO, Camera, person_colours
 from .config import PatrolConfig
 from .env import PhysicalPatrolAisleEnv, accelerate, action_to_speed, speed_to_action
 from .reward import gray, oracle_speed, reward
@@ -53,13 +53,13 @@ def render_strip(camera: Camera, world) -> np.ndarray:
     img = camera.background[camera.row0:camera.row0 + camera.size].copy()
     p = world.people_positions()
     # Camera._pixels with the footprint's left edge at x = 0
-    uv = np.round(((p - (0.0, camera.y0)) * camera.s - 0.5) * (1 << _SHIFT)).astype(np.int64)
-    r = camera.cfg.person_radius * camera.s * (1 << _SHIFT)
+    uv = np.round(((p - (0.0, camera.y0)) * camera.s - 0.5) * (1 << SUBPIXEL_SHIFT)).astype(np.int64)
+    r = camera.cfg.person_radius * camera.s * (1 << SUBPIXEL_SHIFT)
     line = cv2.LINE_AA if camera.cfg.antialias else cv2.LINE_8
     for i, (u, v) in enumerate(uv.tolist()):  # in index order, as the camera draws them
         body, head = person_colours(world.kind[i], world.look[i])
-        cv2.circle(img, (u, v), int(round(r)), body, -1, line, _SHIFT)
-        cv2.circle(img, (u, v), int(round(r * HEAD_RATIO)), head, -1, line, _SHIFT)
+        cv2.circle(img, (u, v), int(round(r)), body, -1, line, SUBPIXEL_SHIFT)
+        cv2.circle(img, (u, v), int(round(r * HEAD_RATIO)), head, -1, line, SUBPIXEL_SHIFT)
     return img
 
 
@@ -162,21 +162,21 @@ def _edge_bands(camera: Camera, world, c0: np.ndarray, right: np.ndarray) -> np.
     in_view = ((p[:, 0] > x0 - r) & (p[:, 0] < x0 + w + r)
                & (p[:, 1] > camera.y0 - r) & (p[:, 1] < camera.y0 + w + r))
     # fixed-point centres exactly as Camera._pixels computes them, then in canvas columns
-    u = np.round(((p[:, 0] - x0) * s - 0.5) * (1 << _SHIFT)).astype(np.int64)
-    u -= (col0 << _SHIFT)[:, None]
-    v = np.round(((p[:, 1] - camera.y0) * s - 0.5) * (1 << _SHIFT)).astype(np.int64)
+    u = np.round(((p[:, 0] - x0) * s - 0.5) * (1 << SUBPIXEL_SHIFT)).astype(np.int64)
+    u -= (col0 << SUBPIXEL_SHIFT)[:, None]
+    v = np.round(((p[:, 1] - camera.y0) * s - 0.5) * (1 << SUBPIXEL_SHIFT)).astype(np.int64)
     band0 = np.where(right, _CANVAS - EDGE_BAND, 0)[:, None]  # band's first canvas column
-    off = np.abs((u + (1 << (_SHIFT - 1))) / (1 << _SHIFT) - (band0 + EDGE_BAND / 2))
+    off = np.abs((u + (1 << (SUBPIXEL_SHIFT - 1))) / (1 << SUBPIXEL_SHIFT) - (band0 + EDGE_BAND / 2))
     drawn = in_view & (off < EDGE_BAND / 2 + _reach(camera, r))  # with the head: skipping far heads changed pixels
     line = cv2.LINE_AA if cfg.antialias else cv2.LINE_8
-    r_body = int(round(r * s * (1 << _SHIFT)))
-    r_head = int(round(r * s * (1 << _SHIFT) * HEAD_RATIO))
+    r_body = int(round(r * s * (1 << SUBPIXEL_SHIFT)))
+    r_head = int(round(r * s * (1 << SUBPIXEL_SHIFT) * HEAD_RATIO))
     colours = [person_colours(kind, look) for kind, look in zip(world.kind, world.look)]
     ks, idx = np.nonzero(drawn)  # row-major: each canvas's people in index order
     for k, i, uu in zip(ks.tolist(), idx.tolist(), u[ks, idx].tolist()):
         centre = (uu, int(v[i]))
-        cv2.circle(canvas[k], centre, r_body, colours[i][0], -1, line, _SHIFT)
-        cv2.circle(canvas[k], centre, r_head, colours[i][1], -1, line, _SHIFT)
+        cv2.circle(canvas[k], centre, r_body, colours[i][0], -1, line, SUBPIXEL_SHIFT)
+        cv2.circle(canvas[k], centre, r_head, colours[i][1], -1, line, SUBPIXEL_SHIFT)
     g = cv2.cvtColor(canvas.reshape(-1, _CANVAS, 3), cv2.COLOR_RGB2GRAY)
     g = g.reshape(len(c0), n, _CANVAS)
     return _histograms(g[np.arange(len(c0))[:, None], :, band0 + np.arange(EDGE_BAND)])

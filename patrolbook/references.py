@@ -34,7 +34,7 @@ from .env import ENV_ID_V1, speed_to_action
 from .evaluate import normalized_score
 from .planner import DS, LEVELS_PER_STEP, optimal_plan, window_entropies
 from .reward import gray, oracle_speed
-from .train import _atomic_write_text
+from .storage import atomic_write_text
 
 POLICIES = ("optimum", "causal", "greedy", "const", "random")
 CODE_MODULES = ("baselines", "camera", "config", "env", "planner", "references", "reward",
@@ -159,5 +159,5 @@ def _write(cache, entries: list, entry: dict) -> list:
     entries.append(entry)
     if cache is not None:
         Path(cache).parent.mkdir(parents=True, exist_ok=True)
-        _atomic_write_text(Path(cache), json.dumps(entries, indent=1))
+        atomic_write_text(Path(cache), json.dumps(entries, indent=1))
     return entries

@@ -5,6 +5,7 @@
 #   make execute   re-run every chapter in place, in order (rewrites the outputs)
 #   make lab       JupyterLab in book/, with the same environment
 #   make bench     run every bench/bench_*.py
+#   make mutate    mutation testing of the reward, DDPG, the training loop and Grad-CAM (slow)
 #   make clean     remove the built book, the venv and caches
 #
 # The first target that needs Python creates .venv from requirements.txt.
@@ -53,7 +54,7 @@ NBVAL := $(PY) -m pytest --nbval --nbval-current-env \
 	--nbval-sanitize-with book/sanitize.cfg --nbval-cell-timeout=1200 \
 	-p no:cacheprovider
 
-.PHONY: book test unit nbval execute lab bench clean venv
+.PHONY: book test unit nbval execute lab bench mutate clean venv
 
 venv: $(STAMP)
 
@@ -103,7 +104,34 @@ lab: $(STAMP)
 bench: $(STAMP)
 	$(AGG) $(PY) -m bench
 
+# Mutation testing (not part of `make test`): mutmut (the dev extra, pinned in pyproject.toml)
+# mutates the functions below one change at a time and runs the unit tests that cover each
+# ([tool.mutmut] in pyproject.toml); a mutant no test fails on "survives". The report lists
+# every survivor; tests/MUTATION.md explains the ones that are left, and why.
+MUTATE_FUNCS := \
+	'patrolbook.reward.x_reward__*' 'patrolbook.reward.x_oracle_speed__*' \
+	'patrolbook.reward.x_new_fraction__*' 'patrolbook.reward.x_entropy__*' \
+	'patrolbook.ddpg.xǁOUNoiseǁ__call____*' 'patrolbook.ddpg.xǁOUNoiseǁstationary_var__*' \
+	'patrolbook.ddpg.xǁGaussianNoiseǁ__call____*' 'patrolbook.ddpg.x_explore__*' \
+	'patrolbook.ddpg.x_critic_loss__*' 'patrolbook.ddpg.x_actor_loss__*' \
+	'patrolbook.ddpg.x_soft_update__*' 'patrolbook.ddpg.xǁReplayBufferǁadd__*' \
+	'patrolbook.ddpg.xǁReplayBufferǁsample__*' \
+	'patrolbook.train.x__train__*' 'patrolbook.train.x_make_noise__*' \
+	'patrolbook.train.x_validate__*' 'patrolbook.train.x_actor_policy__*' \
+	'patrolbook.gradcam.x__gradcam_chunk__*' 'patrolbook.gradcam.x_gradcam__*' \
+	'patrolbook.gradcam.x_speed_up__*' 'patrolbook.gradcam.x_slow_down__*'
+
+mutate: $(STAMP)
+	$(PY) -m pip install $(PIP_FLAGS) --no-build-isolation -e '.[dev]'
+	$(PY) -m pip check
+	rm -rf mutants
+	$(AGG) OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 PATROLBOOK_THREADS=1 $(BIN)/mutmut run $(MUTATE_FUNCS) > mutants.log 2>&1 || { tail -c 2000 mutants.log; exit 1; }
+	$(BIN)/mutmut results | grep -E ': (survived|no tests|suspicious|timeout|segfault)' \
+	  | tee mutants-survivors.txt || true
+	@echo "not killed: $$(grep -c . mutants-survivors.txt || true) (mutants-survivors.txt);" \
+	  "survived: $$(grep -c ': survived' mutants-survivors.txt || true)"
+
 clean:
-	rm -rf book/_build $(VENV) .pytest_cache .hypothesis .cache
+	rm -rf book/_build $(VENV) .pytest_cache .hypothesis .cache mutants mutants.log mutants-survivors.txt
 	find . -path ./.git -prune -o \( -name __pycache__ -o -name .pytest_cache -o -name '*.egg-info' \) -type d -print0 \
 	  | xargs -0 rm -rf

@@ -45,9 +45,13 @@ def test_frozen_and_round_trips_through_dict():
 
 
 def test_derived_quantities():
-    cfg = PatrolConfig()
-    assert cfg.dt == pytest.approx(1 / (cfg.fps * cfg.physics_substeps))
-    assert cfg.px_per_m == cfg.frame_size / cfg.w_fov
+    # numbers worked out by hand, not the properties' own formulas
+    assert PatrolConfig(fps=10.0, physics_substeps=2).dt == pytest.approx(0.05)
+    assert PatrolConfig(fps=8.0, physics_substeps=4).dt == pytest.approx(1 / 32)
+    assert PatrolConfig(frame_size=64, w_fov=4.0).px_per_m == pytest.approx(16.0)
+    assert PatrolConfig(frame_size=32, w_fov=2.0).px_per_m == pytest.approx(16.0)
+    assert PatrolConfig(frame_size=48, w_fov=3.0).px_per_m == pytest.approx(16.0)
+    assert PatrolConfig(frame_size=64, w_fov=2.0).px_per_m == pytest.approx(32.0)
 
 
 def test_footprint_wider_than_the_strip_is_refused():

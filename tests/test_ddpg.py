@@ -217,7 +217,6 @@ def test_ou_mean_reversion_and_stationary_variance():
     x = np.array([ou()[0] for _ in range(40_000)])
     assert abs(x.mean()) < 0.05
     assert ou.stationary_var == pytest.approx(0.04 / (0.15 * 1.85))
-    assert x.var() == pytest.approx(ou.stationary_var, rel=0.1)
     # continuous-time formula sigma^2 / (2 theta) is the theta*dt -> 0 limit
     assert OUNoise(theta=0.15, sigma=0.2, dt=1e-3).stationary_var == pytest.approx(0.04 / 0.3, rel=1e-3)
     rho = np.corrcoef(x[:-1], x[1:])[0, 1]
@@ -226,6 +225,51 @@ def test_ou_mean_reversion_and_stationary_variance():
     assert ou.x[0] == 0.0
     with pytest.raises(ValueError):
         OUNoise(theta=-1.0)
+
+
+def test_ou_one_step_by_hand_at_dt_below_one():
+    """x1 = x0 + theta (mu - x0) dt + sigma sqrt(dt) z, with z the generator's first draw.
+    At dt = 1 sqrt(dt) = dt; at dt = 0.25 they differ by a factor of 2."""
+    theta, sigma, dt, mu, x0 = 0.3, 0.5, 0.25, 0.2, 1.0
+    ou = OUNoise(1, theta=theta, sigma=sigma, dt=dt, mu=mu, x0=x0, rng=np.random.default_rng(7))
+    z = np.random.default_rng(7).standard_normal(2)
+    x1 = x0 + theta * (mu - x0) * dt + sigma * np.sqrt(dt) * z[0]
+    x2 = x1 + theta * (mu - x1) * dt + sigma * np.sqrt(dt) * z[1]
+    assert ou()[0] == pytest.approx(x1, rel=1e-6)
+    assert ou()[0] == pytest.approx(x2, rel=1e-6)
+    ou.reset()
+    assert ou.x[0] == x0
+
+
+@pytest.mark.parametrize("theta, dt", [(0.15, 1.0), (0.3, 0.5)])
+def test_ou_stationary_variance_is_the_discrete_one(theta, dt):
+    """The sample variance of many stationary chains matches the discrete recursion's
+    variance sigma^2 / (theta (2 - theta dt)) to 2 %, which rules out the continuous
+    sigma^2 / (2 theta) (7.5 % lower at theta dt = 0.15, both cases here) and a noise term
+    scaled by dt instead of sqrt(dt) (variance times dt: half at dt = 0.5).
+
+    Tolerance: 4,000 independent chains, 200 steps each after a burn-in of 200
+    (rho^200 < 1e-6). For an AR(1) series the variance estimate's relative standard error
+    is about sqrt(2 (1 + rho^2) / ((1 - rho^2) N)); with N = 800,000 and rho >= 0.85 that is
+    at most 0.4 %, so 2 % is five standard errors (a false failure is out of reach, and the
+    seed is fixed) while the alternatives lie further out than the test's margin."""
+    sigma = 0.2
+    ou = OUNoise(4000, theta=theta, sigma=sigma, dt=dt, rng=np.random.default_rng(0))
+    for _ in range(200):
+        ou()
+    x = np.stack([ou() for _ in range(200)]).astype(np.float64)
+    discrete = sigma ** 2 / (theta * (2 - theta * dt))
+    continuous = sigma ** 2 / (2 * theta)
+    rho = 1 - theta * dt
+    rel_se = np.sqrt(2 * (1 + rho ** 2) / ((1 - rho ** 2) * x.size))
+    assert rel_se < 0.004
+    gap = discrete / continuous - 1
+    assert gap > 0.08                                      # the two are told apart ...
+    assert x.var() == pytest.approx(discrete, rel=0.02)    # ... at this tolerance
+    assert abs(x.var() / continuous - 1) > 0.02 + 0.005
+    assert ou.stationary_var == pytest.approx(discrete)
+    lag1 = np.mean([np.corrcoef(x[:-1, i], x[1:, i])[0, 1] for i in range(0, 4000, 40)])
+    assert lag1 == pytest.approx(rho, abs=0.02)
 
 
 def test_gaussian_noise_and_clipping():

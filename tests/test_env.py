@@ -175,8 +175,17 @@ def test_best_constant_speed_grid_search():
     grid = speed_grid(cfg)
     assert grid[0] == cfg.v_min and grid[-1] == cfg.v_max
     np.testing.assert_allclose(np.diff(grid), 0.05)
-    v, grid, returns = best_constant_speed(cfg, seeds=[1, 2], step=0.25)
-    assert v == grid[np.argmax(returns)] and returns.max() >= returns.min()
+    # Known answers. With E_d above the most any frame can give at v_max (8 bits x
+    # v_max / (fps w_fov) = 0.4 bit) every frame is under-informed, the reward rises with
+    # v and the best constant speed is v_max; with E_d below the least any frame gives at
+    # v_min (the empty floor's 0.2 bit x v_min / (fps w_fov) = 1.25e-3 bit) it falls with
+    # v and the best is v_min.
+    assert 8 * cfg.v_max / (cfg.fps * cfg.w_fov) < 1.0
+    v, grid, returns = best_constant_speed(cfg.replace(e_d=1.0), seeds=[1, 2], step=0.25)
+    assert v == cfg.v_max and np.all(np.diff(returns) > 0)
+    assert grid[0] == cfg.v_min and grid[-1] == cfg.v_max and len(returns) == len(grid)
+    v, _, returns = best_constant_speed(cfg.replace(e_d=1e-5), seeds=[1, 2], step=0.25)
+    assert v == cfg.v_min and np.all(np.diff(returns) < 0)
     with pytest.raises(ValueError, match="100,000"):
         best_constant_speed(cfg, seeds=[100_000])
     with pytest.raises(ValueError, match="outside"):

@@ -75,8 +75,13 @@ def test_score_reports_every_metric_and_the_counts(rec_and_actor):
     assert len(s["randomized_rank_corr_per_draw"]) == 3 == s["sanity_draws"]
     assert s["randomized_rank_corr"] == pytest.approx(np.mean(s["randomized_rank_corr_per_draw"]))
     assert len(set(s["randomized_rank_corr_per_draw"])) == 3  # the draws really differ
-    assert -1 <= s["intervention_rank_corr_pre_tanh"] <= 1
-    assert -1 <= s["intervention_rank_corr"] <= 1 and s["intervention_pairs"] > 0
+    # the intervention correlations are Spearman(delta, -mass) over the same pairs,
+    # recomputed here from the pairs themselves
+    maps = gc.gradcam(actor, None, rec.frames)
+    for key, on in (("intervention_rank_corr", "speed"), ("intervention_rank_corr_pre_tanh", "pre_tanh")):
+        pairs = intervention(actor, rec, maps, CFG, on=on)
+        assert s[key] == pytest.approx(gc.spearman(pairs.delta_speed, -pairs.signed_mass))
+    assert s["intervention_pairs"] == sum(len(iv.people) for iv in rec.interventions) > 0
 
 
 def test_parameter_layers_are_listed_output_first():

@@ -141,6 +141,47 @@ def test_signed_map_equals_hand_computation():
     np.testing.assert_array_equal(gc.gradcam(model, None, frame), res.maps)
 
 
+class CellWeightedActor(nn.Module):
+    """conv 1x1 (3->2) -> u = sum_kij W[k,i,j] A[k,i,j] + b: du/dA^k_ij = W[k,i,j] differs
+    from cell to cell, so the spatial mean of the gradient is not any one cell's."""
+
+    W = torch.tensor([[[1.0, -2.0], [0.5, 3.0]],
+                      [[-1.0, 0.0], [2.0, -0.5]]])
+
+    def __init__(self):
+        super().__init__()
+        self.conv = nn.Conv2d(3, 2, kernel_size=1)
+        with torch.no_grad():
+            self.conv.weight.copy_(torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.5, 0.5]])[:, :, None, None])
+            self.conv.bias.copy_(torch.tensor([0.1, -0.2]))
+
+    @property
+    def last_conv(self):
+        return self.conv
+
+    def pre_tanh(self, obs):
+        a = self.conv(_to_chw(obs))                        # (B,2,2,2)
+        return (a * self.W).sum(dim=(1, 2, 3)) + 0.3
+
+    def forward(self, obs):
+        return torch.tanh(self.pre_tanh(obs))
+
+
+def test_channel_weights_are_the_spatial_mean_of_a_varying_gradient():
+    frame = (np.arange(2 * 2 * 3, dtype=np.uint8).reshape(1, 2, 2, 3) * 5) % 11
+    x = frame[0].astype(np.float64)
+    a = np.stack([x[..., 0] + 0.1, 0.5 * (x[..., 1] + x[..., 2]) - 0.2])   # (2,2,2) by hand
+    W = CellWeightedActor.W.numpy().astype(np.float64)
+    alpha = W.mean(axis=(1, 2))                          # (0.625, 0.125): no cell has these
+    assert not any(np.allclose(alpha, W[:, i, j]) for i in range(2) for j in range(2))
+    low = np.tensordot(alpha, a, axes=1)
+    res = gc.gradcam_full(CellWeightedActor(), None, frame)
+    np.testing.assert_allclose(res.alpha[0], alpha, rtol=1e-6)
+    np.testing.assert_allclose(res.maps_lowres[0], low, rtol=1e-5)
+    np.testing.assert_allclose(res.target[0], (W * a).sum() + 0.3, rtol=1e-5)
+    np.testing.assert_allclose(res.maps[0], low, rtol=1e-5)       # same size: no resampling
+
+
 def _independent(model, frames):
     """Grad-CAM without hooks: differentiate u w.r.t. the conv3 output directly."""
     model.eval()

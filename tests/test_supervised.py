@@ -15,6 +15,16 @@ TINY_ENV = PatrolConfig(horizon=60, frame_size=32)
 TINY_NET = TrainConfig(c1=8, c2=8, hidden=16)
 
 
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Tiny nets run on one thread; the caller's count is restored, so later tests do not
+    depend on the order they run in."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 @pytest.fixture(scope="module")
 def frameset():
     return collect_frames(TINY_ENV, seeds=[0, 1, 2], max_frames=150)
@@ -45,7 +55,6 @@ def test_collect_frames_refuses_held_out_seeds():
 
 
 def test_fit_lowers_the_loss_and_beats_the_untrained_actor(frameset):
-    torch.set_num_threads(1)
     fs = frameset
     actor = _actor(0)
     before = action_mse(actor, fs.frames, fs.oracle_actions)
@@ -59,7 +68,6 @@ def test_fit_lowers_the_loss_and_beats_the_untrained_actor(frameset):
 
 
 def test_same_seed_identical_weights_other_seed_differs(frameset):
-    torch.set_num_threads(1)
     fs = frameset
     nets = []
     for fit_seed in (0, 0, 1):

@@ -96,11 +96,21 @@ def test_checkpoint_errors(tiny_runs, tmp_path):
         load_checkpoint(path)
 
 
-def test_gamma_positive_path_runs_and_moves_targets():
-    res = train(TrainConfig(seed=1, **{**TINY, "total_steps": 120, "gamma": 0.9}),
-                progress=False)
-    assert res.timing["updates"] == 120 - 64
-    assert all(torch.isfinite(p).all() for p in res.ac.parameters())
+def test_gamma_positive_bootstraps_and_moves_targets():
+    """The same seed at gamma = 0 and 0.9: identical until the first update, so any
+    difference in the weights comes from the backup's gamma Q_targ term. (That truncated
+    transitions bootstrap is pinned in test_train_rules.py.)"""
+    cfg = TrainConfig(seed=1, **{**TINY, "total_steps": 120, "deploy": "online"})
+    runs = {g: train(cfg.replace(gamma=g), progress=False) for g in (0.0, 0.9)}
+    assert runs[0.9].timing["updates"] == 120 - 64
+    a, b = (runs[g].ac.critic.state_dict() for g in (0.0, 0.9))
+    assert any(not torch.equal(a[k], b[k]) for k in a)
+    torch.manual_seed(cfg.seed)
+    init = build_actor_critic(cfg).state_dict()
+    targ = train(cfg.replace(gamma=0.9, deploy="target"), progress=False).ac
+    moved = [k for k, v in targ.state_dict().items() if not torch.equal(v, init[k])]
+    assert len(moved) == len(init)                       # every target tensor moved
+    assert all(torch.isfinite(p).all() for p in targ.parameters())
 
 
 def test_eval_seed_rules_and_normalized_score():

@@ -37,7 +37,8 @@ def test_people_walk_and_collide():
     assert d.min() > 2 * CFG.person_radius * 0.8  # bodies push each other apart
 
 
-@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=12, deadline=None, derandomize=True,  # same examples every run
+          suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 2**31 - 1), speeds=st.lists(st.floats(0.25, 2.0), min_size=1, max_size=8))
 def test_people_stay_in_the_aisle_and_robot_on_the_rail(seed, speeds):
     w = World(CFG, np.random.default_rng(seed))

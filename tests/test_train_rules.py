@@ -1,0 +1,216 @@
+"""The training loop's rules, observed on one short run through its collaborators.
+
+The loop (``patrolbook.train._train``) is not reimplemented here: the environments it
+makes, the replay buffer it fills, the noise it draws, the exploration step and the
+optimizers are wrapped so that the test sees what the loop hands them. The run is tiny
+(25-frame episodes, small nets) but long enough to reach the horizon four times, to
+validate three times and to move both schedules.
+"""
+
+from __future__ import annotations
+
+import types
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import patrolbook.train as train_mod
+from patrolbook.config import PatrolConfig
+from patrolbook.train import VAL_SEED0, TrainConfig, train
+
+ENV = PatrolConfig(horizon=25, frame_size=32)
+CFG = TrainConfig(seed=2, total_steps=100, learning_starts=30, batch_size=8, c1=4, c2=4,
+                  hidden=8, buffer_capacity=200, gamma=0.9, eval_every=40, val_episodes=2,
+                  lr_actor=2e-3, lr_critic=4e-3, lr_final_fraction=0.25,
+                  noise_sigma=0.4, noise_sigma_final=0.1)
+EVAL_SEED0 = 100_000
+
+
+class Recorder(gym.Wrapper):
+    """Keeps the seed of every reset and the action of every step."""
+
+    def __init__(self, env):
+        super().__init__(env)
+        self.seeds, self.actions = [], []
+
+    def reset(self, *, seed=None, options=None):
+        self.seeds.append(seed)
+        return self.env.reset(seed=seed, options=options)
+
+    def step(self, action):
+        self.actions.append(np.array(action, copy=True))
+        return self.env.step(action)
+
+
+def _record_run(monkeypatch, cfg: TrainConfig):
+    """Train `cfg` on ENV with every collaborator of the loop wrapped; return what they saw."""
+    seen = types.SimpleNamespace(envs=[], added=[], explored=[], sigmas=[], lrs=[],
+                                 backups=[])
+    real_make = gym.make
+
+    def make(*args, **kwargs):
+        env = Recorder(real_make(*args, **kwargs))
+        seen.envs.append(env)
+        return env
+    monkeypatch.setattr(train_mod, "gym", types.SimpleNamespace(make=make, Env=gym.Env))
+
+    class Buffer(train_mod.ReplayBuffer):
+        def add(self, obs, action, reward, next_obs, terminated):
+            seen.added.append((np.array(obs), np.array(action), float(reward),
+                               np.array(next_obs), terminated))
+            super().add(obs, action, reward, next_obs, terminated)
+    monkeypatch.setattr(train_mod, "ReplayBuffer", Buffer)
+
+    real_make_noise = train_mod.make_noise
+
+    def make_noise(c, rng):
+        noise = real_make_noise(c, rng)
+        draw = noise.__call__
+        noise_type = type(noise)
+
+        class Logged(noise_type):  # the loop sets .sigma before drawing: log it at the draw
+            def __call__(self):
+                seen.sigmas.append(self.sigma)
+                return draw()
+        noise.__class__ = Logged
+        return noise
+    monkeypatch.setattr(train_mod, "make_noise", make_noise)
+
+    real_explore = train_mod.explore
+
+    def explore(mu, eps, *a, **k):
+        out = real_explore(mu, eps, *a, **k)
+        seen.explored.append((np.array(mu), np.array(eps), out.copy()))
+        return out
+    monkeypatch.setattr(train_mod, "explore", explore)
+
+    real_critic_loss = train_mod.critic_loss
+
+    def critic_loss(*args, **kwargs):
+        loss, info = real_critic_loss(*args, **kwargs)
+        batch = args[3]
+        seen.backups.append((batch, info["backup"].reshape(-1).clone()))
+        return loss, info
+    monkeypatch.setattr(train_mod, "critic_loss", critic_loss)
+
+    class Adam(torch.optim.Adam):
+        def step(self, closure=None):
+            seen.lrs.append((id(self), self.param_groups[0]["lr"]))
+            return super().step(closure)
+    monkeypatch.setattr(train_mod.torch.optim, "Adam", Adam)
+
+    seen.result = train(cfg, env_cfg=ENV, progress=False)
+    return seen
+
+
+@pytest.fixture(scope="module")
+def run():
+    with pytest.MonkeyPatch.context() as mp:
+        yield _record_run(mp, CFG)
+
+
+def test_training_episodes_use_seed_times_1000_plus_k(run):
+    train_env = run.envs[0]
+    n_episodes = CFG.total_steps // ENV.horizon          # 4 whole episodes, then one reset more
+    assert train_env.seeds == [CFG.seed * 1000 + k for k in range(n_episodes + 1)]
+    assert max(train_env.seeds) < 90_000                 # below tuning, validation, evaluation
+    assert len(train_env.actions) == CFG.total_steps
+
+
+def test_validation_uses_its_own_seeds_never_evaluation_ones(run):
+    val_env = run.envs[1]
+    n_val = len([t for t in range(1, CFG.total_steps + 1)
+                 if t % CFG.eval_every == 0 or t == CFG.total_steps])   # at 40, 80 and the end
+    want = [VAL_SEED0 + i for i in range(CFG.val_episodes)]
+    assert val_env.seeds == want * n_val
+    assert all(90_005 <= s < EVAL_SEED0 for s in val_env.seeds)       # above tuning's seeds
+    assert len(run.result.val_returns) == n_val
+    # validation is noise-free and deterministic: each pass drives the same two patrols
+    assert len(val_env.actions) == n_val * CFG.val_episodes * ENV.horizon
+
+
+def test_horizon_truncation_is_stored_as_non_terminal(run):
+    assert len(run.added) == CFG.total_steps
+    assert [t for t in run.added if t[4]] == []          # the patrol never terminates
+    # the last transition of each episode is the truncated one: stored with d = 0
+    ends = [k * ENV.horizon - 1 for k in range(1, CFG.total_steps // ENV.horizon + 1)]
+    assert all(run.added[i][4] is False for i in ends)
+
+
+def test_truncated_transitions_still_bootstrap(run):
+    """At gamma > 0 a sampled truncated transition's backup is r*scale + gamma Q_targ(s',
+    mu_targ(s')), not r*scale alone."""
+    last_frames = {run.added[k * ENV.horizon - 1][3].tobytes()
+                   for k in range(1, CFG.total_steps // ENV.horizon + 1)}
+    n_checked = 0
+    for batch, backup in run.backups:
+        assert torch.equal(batch.terminated, torch.zeros_like(batch.terminated))
+        scaled = CFG.reward_scale * batch.reward
+        for i in range(len(backup)):
+            if batch.next_obs[i].numpy().tobytes() in last_frames:
+                n_checked += 1
+                assert abs(float(backup[i] - scaled[i])) > 1e-6
+    assert n_checked > 0, "no truncated transition was ever sampled"
+    gaps = torch.cat([(b - CFG.reward_scale * bt.reward).abs() for bt, b in run.backups])
+    assert float(gaps.min()) > 0                          # every backup bootstraps
+
+
+def test_exploration_noise_reaches_the_env(run):
+    acts = np.stack(run.envs[0].actions)
+    n_random = CFG.learning_starts
+    assert len(run.explored) == CFG.total_steps - n_random
+    for (mu, eps, a), sent in zip(run.explored, acts[n_random:]):
+        np.testing.assert_array_equal(sent, a)             # what was explored was sent
+        np.testing.assert_array_equal(a, np.clip(mu + eps, -1, 1))
+    eps = np.concatenate([e for _, e, _ in run.explored])
+    assert np.all(eps != 0) and 0.1 < eps.std() < 0.6      # sigma goes 0.4 -> 0.1
+    mus = np.concatenate([m for m, _, _ in run.explored])
+    assert np.abs(acts[n_random:, 0] - mus).mean() > 0.05   # the env did not get mu(s) alone
+    before = acts[:n_random, 0]                             # uniform random actions first
+    assert before.min() >= -1 and before.max() <= 1 and before.std() > 0.3
+
+
+def _line_through(steps, values):
+    """Least-squares line and its largest residual."""
+    slope, intercept = np.polyfit(steps, values, 1)
+    return slope, intercept, np.abs(np.polyval([slope, intercept], steps) - values).max()
+
+
+def test_sigma_decays_linearly_from_learning_starts_to_the_last_step(run):
+    t = np.arange(CFG.learning_starts, CFG.total_steps)
+    sigma = np.array(run.sigmas)
+    assert len(sigma) == len(t)
+    assert sigma[0] == pytest.approx(CFG.noise_sigma)        # starts at noise_sigma
+    slope, intercept, resid = _line_through(t, sigma)
+    assert resid < 1e-9                                       # linear in the step
+    # ... and reaches noise_sigma_final at the last step (t = total_steps)
+    assert slope * CFG.total_steps + intercept == pytest.approx(CFG.noise_sigma_final)
+
+
+def test_learning_rates_decay_linearly_to_the_final_fraction(run):
+    by_opt = {}
+    for key, lr in run.lrs:
+        by_opt.setdefault(key, []).append(lr)
+    assert len(by_opt) == 2
+    n_updates = (CFG.total_steps - CFG.learning_starts) * CFG.updates_per_round
+    t = np.arange(CFG.learning_starts, CFG.total_steps)
+    starts = sorted(v[0] for v in by_opt.values())
+    assert starts == pytest.approx(sorted([CFG.lr_actor, CFG.lr_critic]))
+    for lrs in by_opt.values():
+        lrs = np.array(lrs)
+        assert len(lrs) == n_updates
+        slope, intercept, resid = _line_through(t, lrs)
+        assert resid < 1e-12
+        assert (slope * CFG.total_steps + intercept) / lrs[0] == pytest.approx(
+            CFG.lr_final_fraction)
+
+
+def test_constant_schedules_by_default(monkeypatch):
+    cfg = TrainConfig(seed=1, total_steps=40, learning_starts=20, batch_size=4, c1=4, c2=4,
+                      hidden=8, buffer_capacity=50, eval_every=0, val_episodes=0)
+    seen = _record_run(monkeypatch, cfg)
+    assert set(seen.sigmas) == {cfg.noise_sigma}
+    assert {lr for _, lr in seen.lrs} == {cfg.lr_actor, cfg.lr_critic}
+    assert seen.envs[1].seeds == []                      # val_episodes = 0: never validates

@@ -44,12 +44,18 @@ def main() -> None:
     t_world = (time.process_time() - t0) / n
     t0 = time.process_time()
     for _ in range(n):
+        u.camera.frame(u.world)
+    t_render = (time.process_time() - t0) / n
+    t0 = time.process_time()
+    for _ in range(n):
         entropy(u.camera.frame(u.world))
     t_cam = (time.process_time() - t0) / n
     total = 1.0 / cpu
     print(f"  per step (CPU time): {total * 1e6:.0f} us = physics + steering {t_world * 1e6:.0f} us, "
           f"camera + entropy {t_cam * 1e6:.0f} us ({1 / t_cam:,.0f} frames/s), "
           f"API and reward {(total - t_world - t_cam) * 1e6:.0f} us")
+    print(f"  camera alone: {1 / t_render:,.0f} frames/s (CPU time, {len(u.people_in_view())} "
+          f"people in view)")
 
 
 if __name__ == "__main__":

@@ -235,7 +235,9 @@ def test_ou_one_step_by_hand_at_dt_below_one():
     z = np.random.default_rng(7).standard_normal(2)
     x1 = x0 + theta * (mu - x0) * dt + sigma * np.sqrt(dt) * z[0]
     x2 = x1 + theta * (mu - x1) * dt + sigma * np.sqrt(dt) * z[1]
-    assert ou()[0] == pytest.approx(x1, rel=1e-6)
+    first = ou()
+    assert first.dtype == np.float32 and first.shape == (1,)
+    assert first[0] == pytest.approx(x1, rel=1e-6)
     assert ou()[0] == pytest.approx(x2, rel=1e-6)
     ou.reset()
     assert ou.x[0] == x0
@@ -258,6 +260,7 @@ def test_ou_stationary_variance_is_the_discrete_one(theta, dt):
     for _ in range(200):
         ou()
     x = np.stack([ou() for _ in range(200)]).astype(np.float64)
+    assert abs(np.corrcoef(x[:, 0], x[:, 1])[0, 1]) < 0.5     # the chains are independent
     discrete = sigma ** 2 / (theta * (2 - theta * dt))
     continuous = sigma ** 2 / (2 * theta)
     rho = 1 - theta * dt

@@ -297,13 +297,50 @@ def test_bad_targets_and_layers_raise():
     assert all(len(m._forward_hooks) == 0 for m in model.modules())
 
 
+class _Pair(nn.Module):
+    def forward(self, x):
+        return x, x
+
+
+class PairActor(nn.Module):
+    """Its hooked layer returns a tuple, not one (B,K,h,w) tensor."""
+
+    def __init__(self):
+        super().__init__()
+        self.pair = _Pair()
+        self.fc = nn.Linear(3, 1)
+
+    def pre_tanh(self, obs):
+        a, _ = self.pair(_to_chw(obs))
+        return self.fc(a.mean(dim=(2, 3)))
+
+
+def test_hook_errors_name_the_problem():
+    model = SmallCNN()
+    with pytest.raises(ValueError, match=r"^the hooked layer must output one \(B,K,h,w\) tensor, "
+                                         r"got Tensor torch.Size\(\[2, 1\]\)$"):
+        gc.gradcam(model, model.fc2, _frames(2))
+    with pytest.raises(ValueError, match=r"^the hooked layer must output one \(B,K,h,w\) tensor, "
+                                         r"got tuple $"):
+        gc.gradcam(PairActor(), "pair", _frames(2))
+    with pytest.raises(RuntimeError, match=r"^the hooked layer ran more than once in one target "
+                                           r"evaluation; Grad-CAM needs a single A per frame$"):
+        gc.gradcam(model, model.conv3, _frames(2),
+                   target=lambda x: model.pre_tanh(x) + model.pre_tanh(x))
+    with pytest.raises(RuntimeError, match=r"^the hooked layer was not called while computing "
+                                           r"the target; is it part of the model's forward\?$"):
+        gc.gradcam(model, model.unused, _frames(2))
+
+
 def test_speed_up_slow_down_split_the_signed_map():
     m = np.array([[-2.0, 0.0], [1.5, -0.5]], dtype=np.float32)
     np.testing.assert_array_equal(gc.speed_up(m), [[0, 0], [1.5, 0]])
     np.testing.assert_array_equal(gc.slow_down(m), [[2, 0], [0, 0.5]])
     np.testing.assert_array_equal(gc.speed_up(m) - gc.slow_down(m), m)
     t = torch.from_numpy(m)
-    assert torch.equal(gc.slow_down(t), torch.from_numpy(gc.slow_down(m)))
+    for half, np_half in ((gc.speed_up, gc.speed_up(m)), (gc.slow_down, gc.slow_down(m))):
+        out = half(t)                                     # torch in, torch out
+        assert isinstance(out, torch.Tensor) and torch.equal(out, torch.from_numpy(np_half))
 
 
 def test_real_actor_if_present():

@@ -18,22 +18,26 @@ import torch
 
 import patrolbook.train as train_mod
 from patrolbook.config import PatrolConfig
-from patrolbook.train import VAL_SEED0, TrainConfig, train
+from patrolbook.ddpg import GaussianNoise, OUNoise
+from patrolbook.train import VAL_SEED0, TrainConfig, make_noise, train
 
 ENV = PatrolConfig(horizon=25, frame_size=32)
 CFG = TrainConfig(seed=2, total_steps=100, learning_starts=30, batch_size=8, c1=4, c2=4,
-                  hidden=8, buffer_capacity=200, gamma=0.9, eval_every=40, val_episodes=2,
+                  hidden=8, buffer_capacity=60, gamma=0.9, eval_every=40, val_episodes=2,
                   lr_actor=2e-3, lr_critic=4e-3, lr_final_fraction=0.25,
                   noise_sigma=0.4, noise_sigma_final=0.1)
 EVAL_SEED0 = 100_000
+# the loop's collaborators as the library defines them (wrapped afresh for every run)
+REAL = dict(ReplayBuffer=train_mod.ReplayBuffer, make_noise=train_mod.make_noise,
+            explore=train_mod.explore, critic_loss=train_mod.critic_loss, Adam=torch.optim.Adam)
 
 
 class Recorder(gym.Wrapper):
-    """Keeps the seed of every reset and the action of every step."""
+    """Keeps the seed of every reset and the action and reward of every step."""
 
     def __init__(self, env):
         super().__init__(env)
-        self.seeds, self.actions = [], []
+        self.seeds, self.actions, self.rewards = [], [], []
 
     def reset(self, *, seed=None, options=None):
         self.seeds.append(seed)
@@ -41,13 +45,15 @@ class Recorder(gym.Wrapper):
 
     def step(self, action):
         self.actions.append(np.array(action, copy=True))
-        return self.env.step(action)
+        out = self.env.step(action)
+        self.rewards.append(out[1])
+        return out
 
 
 def _record_run(monkeypatch, cfg: TrainConfig):
     """Train `cfg` on ENV with every collaborator of the loop wrapped; return what they saw."""
     seen = types.SimpleNamespace(envs=[], added=[], explored=[], sigmas=[], lrs=[],
-                                 backups=[])
+                                 backups=[], buffers=[], flags=set())
     real_make = gym.make
 
     def make(*args, **kwargs):
@@ -56,14 +62,18 @@ def _record_run(monkeypatch, cfg: TrainConfig):
         return env
     monkeypatch.setattr(train_mod, "gym", types.SimpleNamespace(make=make, Env=gym.Env))
 
-    class Buffer(train_mod.ReplayBuffer):
+    class Buffer(REAL["ReplayBuffer"]):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            seen.buffers.append(self)
+
         def add(self, obs, action, reward, next_obs, terminated):
             seen.added.append((np.array(obs), np.array(action), float(reward),
                                np.array(next_obs), terminated))
             super().add(obs, action, reward, next_obs, terminated)
     monkeypatch.setattr(train_mod, "ReplayBuffer", Buffer)
 
-    real_make_noise = train_mod.make_noise
+    real_make_noise = REAL["make_noise"]
 
     def make_noise(c, rng):
         noise = real_make_noise(c, rng)
@@ -78,7 +88,7 @@ def _record_run(monkeypatch, cfg: TrainConfig):
         return noise
     monkeypatch.setattr(train_mod, "make_noise", make_noise)
 
-    real_explore = train_mod.explore
+    real_explore = REAL["explore"]
 
     def explore(mu, eps, *a, **k):
         out = real_explore(mu, eps, *a, **k)
@@ -86,16 +96,17 @@ def _record_run(monkeypatch, cfg: TrainConfig):
         return out
     monkeypatch.setattr(train_mod, "explore", explore)
 
-    real_critic_loss = train_mod.critic_loss
+    real_critic_loss = REAL["critic_loss"]
 
     def critic_loss(*args, **kwargs):
         loss, info = real_critic_loss(*args, **kwargs)
         batch = args[3]
+        seen.flags.add((torch.are_deterministic_algorithms_enabled(), torch.get_num_threads()))
         seen.backups.append((batch, info["backup"].reshape(-1).clone()))
         return loss, info
     monkeypatch.setattr(train_mod, "critic_loss", critic_loss)
 
-    class Adam(torch.optim.Adam):
+    class Adam(REAL["Adam"]):
         def step(self, closure=None):
             seen.lrs.append((id(self), self.param_groups[0]["lr"]))
             return super().step(closure)
@@ -214,3 +225,39 @@ def test_constant_schedules_by_default(monkeypatch):
     assert set(seen.sigmas) == {cfg.noise_sigma}
     assert {lr for _, lr in seen.lrs} == {cfg.lr_actor, cfg.lr_critic}
     assert seen.envs[1].seeds == []                      # val_episodes = 0: never validates
+
+
+def test_episode_returns_and_validation_returns_are_the_sums_of_rewards(run):
+    r = np.array(run.envs[0].rewards).reshape(-1, ENV.horizon)   # four whole episodes
+    train_rows = [row for row in run.result.curve if row["kind"] == "train"]
+    assert [row["step"] for row in train_rows] == [ENV.horizon * (k + 1) for k in range(len(r))]
+    np.testing.assert_allclose([row["ret"] for row in train_rows], r.sum(axis=1), rtol=1e-12)
+    v = np.array(run.envs[1].rewards).reshape(-1, CFG.val_episodes, ENV.horizon).sum(axis=2)
+    np.testing.assert_allclose(run.result.val_returns, v.mean(axis=1), rtol=1e-12)
+    val_rows = [row for row in run.result.curve if row["kind"] == "val"]
+    assert [row["ret"] for row in val_rows] == run.result.val_returns
+
+
+def test_actions_buffer_and_torch_settings_as_configured(run):
+    assert all(a.dtype == np.float32 and a.shape == (1,) for a in run.envs[0].actions)
+    (buf,) = run.buffers
+    assert buf.capacity == CFG.buffer_capacity and len(buf) == CFG.buffer_capacity  # wrapped
+    assert buf.obs.shape[1:] == (ENV.frame_size, ENV.frame_size, 3)
+    assert run.flags == {(True, CFG.threads)}            # every update: deterministic, 1 thread
+    t = run.result.timing
+    assert set(t) == {"total", "env", "act", "buffer", "update", "eval", "env_steps", "updates"}
+    assert t["env_steps"] == CFG.total_steps and t["updates"] == CFG.total_steps - CFG.learning_starts
+    parts = [t[k] for k in ("env", "act", "buffer", "update", "eval")]
+    assert all(p > 0 for p in parts) and sum(parts) <= t["total"]   # disjoint parts of the run
+
+
+def test_make_noise_builds_the_configured_process_on_the_given_generator():
+    cfg = TrainConfig(noise="ou", noise_sigma=0.3, ou_theta=0.2, ou_dt=0.5)
+    n = make_noise(cfg, np.random.default_rng(5))
+    assert type(n) is OUNoise and (n.size, n.theta, n.sigma, n.dt) == (1, 0.2, 0.3, 0.5)
+    ref = OUNoise(1, theta=0.2, sigma=0.3, dt=0.5, rng=np.random.default_rng(5))
+    np.testing.assert_array_equal([n() for _ in range(5)], [ref() for _ in range(5)])
+    g = make_noise(cfg.replace(noise="gaussian"), np.random.default_rng(5))
+    assert type(g) is GaussianNoise and (g.size, g.sigma) == (1, 0.3)
+    ref = GaussianNoise(1, sigma=0.3, rng=np.random.default_rng(5))
+    np.testing.assert_array_equal([g() for _ in range(5)], [ref() for _ in range(5)])

@@ -116,13 +116,9 @@ def _record_run(monkeypatch, cfg: TrainConfig):
     return seen
 
 
-@pytest.fixture(scope="module")
-def run():
-    with pytest.MonkeyPatch.context() as mp:
-        yield _record_run(mp, CFG)
 
 
-def test_training_episodes_use_seed_times_1000_plus_k(run):
+def check_training_episodes_use_seed_times_1000_plus_k(run):
     train_env = run.envs[0]
     n_episodes = CFG.total_steps // ENV.horizon          # 4 whole episodes, then one reset more
     assert train_env.seeds == [CFG.seed * 1000 + k for k in range(n_episodes + 1)]
@@ -130,7 +126,7 @@ def test_training_episodes_use_seed_times_1000_plus_k(run):
     assert len(train_env.actions) == CFG.total_steps
 
 
-def test_validation_uses_its_own_seeds_never_evaluation_ones(run):
+def check_validation_uses_its_own_seeds_never_evaluation_ones(run):
     val_env = run.envs[1]
     n_val = len([t for t in range(1, CFG.total_steps + 1)
                  if t % CFG.eval_every == 0 or t == CFG.total_steps])   # at 40, 80 and the end
@@ -142,7 +138,7 @@ def test_validation_uses_its_own_seeds_never_evaluation_ones(run):
     assert len(val_env.actions) == n_val * CFG.val_episodes * ENV.horizon
 
 
-def test_horizon_truncation_is_stored_as_non_terminal(run):
+def check_horizon_truncation_is_stored_as_non_terminal(run):
     assert len(run.added) == CFG.total_steps
     assert [t for t in run.added if t[4]] == []          # the patrol never terminates
     # the last transition of each episode is the truncated one: stored with d = 0
@@ -150,7 +146,7 @@ def test_horizon_truncation_is_stored_as_non_terminal(run):
     assert all(run.added[i][4] is False for i in ends)
 
 
-def test_truncated_transitions_still_bootstrap(run):
+def check_truncated_transitions_still_bootstrap(run):
     """At gamma > 0 a sampled truncated transition's backup is r*scale + gamma Q_targ(s',
     mu_targ(s')), not r*scale alone."""
     last_frames = {run.added[k * ENV.horizon - 1][3].tobytes()
@@ -168,7 +164,7 @@ def test_truncated_transitions_still_bootstrap(run):
     assert float(gaps.min()) > 0                          # every backup bootstraps
 
 
-def test_exploration_noise_reaches_the_env(run):
+def check_exploration_noise_reaches_the_env(run):
     acts = np.stack(run.envs[0].actions)
     n_random = CFG.learning_starts
     assert len(run.explored) == CFG.total_steps - n_random
@@ -189,7 +185,7 @@ def _line_through(steps, values):
     return slope, intercept, np.abs(np.polyval([slope, intercept], steps) - values).max()
 
 
-def test_sigma_decays_linearly_from_learning_starts_to_the_last_step(run):
+def check_sigma_decays_linearly_from_learning_starts_to_the_last_step(run):
     t = np.arange(CFG.learning_starts, CFG.total_steps)
     sigma = np.array(run.sigmas)
     assert len(sigma) == len(t)
@@ -200,7 +196,7 @@ def test_sigma_decays_linearly_from_learning_starts_to_the_last_step(run):
     assert slope * CFG.total_steps + intercept == pytest.approx(CFG.noise_sigma_final)
 
 
-def test_learning_rates_decay_linearly_to_the_final_fraction(run):
+def check_learning_rates_decay_linearly_to_the_final_fraction(run):
     by_opt = {}
     for key, lr in run.lrs:
         by_opt.setdefault(key, []).append(lr)
@@ -218,16 +214,21 @@ def test_learning_rates_decay_linearly_to_the_final_fraction(run):
             CFG.lr_final_fraction)
 
 
-def test_constant_schedules_by_default(monkeypatch):
+def test_constant_schedules_by_default_and_separate_encoders_train(monkeypatch):
     cfg = TrainConfig(seed=1, total_steps=40, learning_starts=20, batch_size=4, c1=4, c2=4,
-                      hidden=8, buffer_capacity=50, eval_every=0, val_episodes=0)
+                      hidden=8, buffer_capacity=50, eval_every=0, val_episodes=0,
+                      shared_encoder=False, deploy="online")
+    torch.manual_seed(cfg.seed)
+    init = train_mod.build_actor_critic(cfg).actor.encoder.state_dict()
     seen = _record_run(monkeypatch, cfg)
+    after = seen.result.ac.actor.encoder.state_dict()
+    assert all(not torch.equal(after[k], init[k]) for k in init)   # the actor's own encoder
     assert set(seen.sigmas) == {cfg.noise_sigma}
     assert {lr for _, lr in seen.lrs} == {cfg.lr_actor, cfg.lr_critic}
     assert seen.envs[1].seeds == []                      # val_episodes = 0: never validates
 
 
-def test_episode_returns_and_validation_returns_are_the_sums_of_rewards(run):
+def check_episode_returns_and_validation_returns_are_the_sums_of_rewards(run):
     r = np.array(run.envs[0].rewards).reshape(-1, ENV.horizon)   # four whole episodes
     train_rows = [row for row in run.result.curve if row["kind"] == "train"]
     assert [row["step"] for row in train_rows] == [ENV.horizon * (k + 1) for k in range(len(r))]
@@ -238,7 +239,7 @@ def test_episode_returns_and_validation_returns_are_the_sums_of_rewards(run):
     assert [row["ret"] for row in val_rows] == run.result.val_returns
 
 
-def test_actions_buffer_and_torch_settings_as_configured(run):
+def check_actions_buffer_and_torch_settings_as_configured(run):
     assert all(a.dtype == np.float32 and a.shape == (1,) for a in run.envs[0].actions)
     (buf,) = run.buffers
     assert buf.capacity == CFG.buffer_capacity and len(buf) == CFG.buffer_capacity  # wrapped
@@ -261,3 +262,21 @@ def test_make_noise_builds_the_configured_process_on_the_given_generator():
     assert type(g) is GaussianNoise and (g.size, g.sigma) == (1, 0.3)
     ref = GaussianNoise(1, sigma=0.3, rng=np.random.default_rng(5))
     np.testing.assert_array_equal([g() for _ in range(5)], [ref() for _ in range(5)])
+
+
+def test_the_loop_keeps_its_rules():
+    """One short run, every rule checked on it. A single test (not one per rule sharing a
+    fixture) so that each rule's check runs wherever the training call runs: a mutation
+    tool that picks the tests covering the loop then runs all of them."""
+    with pytest.MonkeyPatch.context() as mp:
+        run = _record_run(mp, CFG)
+    for check in (check_training_episodes_use_seed_times_1000_plus_k,
+                  check_validation_uses_its_own_seeds_never_evaluation_ones,
+                  check_horizon_truncation_is_stored_as_non_terminal,
+                  check_truncated_transitions_still_bootstrap,
+                  check_exploration_noise_reaches_the_env,
+                  check_sigma_decays_linearly_from_learning_starts_to_the_last_step,
+                  check_learning_rates_decay_linearly_to_the_final_fraction,
+                  check_episode_returns_and_validation_returns_are_the_sums_of_rewards,
+                  check_actions_buffer_and_torch_settings_as_configured):
+        check(run)

@@ -341,6 +341,9 @@ def test_speed_up_slow_down_split_the_signed_map():
     for half, np_half in ((gc.speed_up, gc.speed_up(m)), (gc.slow_down, gc.slow_down(m))):
         out = half(t)                                     # torch in, torch out
         assert isinstance(out, torch.Tensor) and torch.equal(out, torch.from_numpy(np_half))
+    g = torch.from_numpy(m).requires_grad_(True)            # and stays differentiable
+    (gc.speed_up(g).sum() + 2 * gc.slow_down(g).sum()).backward()
+    np.testing.assert_array_equal(g.grad.numpy(), np.where(m > 0, 1.0, np.where(m < 0, -2.0, 0.0)))
 
 
 def test_real_actor_if_present():

@@ -50,7 +50,7 @@ class Recorder(gym.Wrapper):
         return out
 
 
-def _record_run(monkeypatch, cfg: TrainConfig):
+def _record_run(monkeypatch, cfg: TrainConfig, progress: bool = False):
     """Train `cfg` on ENV with every collaborator of the loop wrapped; return what they saw."""
     seen = types.SimpleNamespace(envs=[], added=[], explored=[], sigmas=[], lrs=[],
                                  backups=[], buffers=[], flags=set())
@@ -112,7 +112,7 @@ def _record_run(monkeypatch, cfg: TrainConfig):
             return super().step(closure)
     monkeypatch.setattr(train_mod.torch.optim, "Adam", Adam)
 
-    seen.result = train(cfg, env_cfg=ENV, progress=False)
+    seen.result = train(cfg, env_cfg=ENV, progress=progress)
     return seen
 
 
@@ -214,13 +214,14 @@ def check_learning_rates_decay_linearly_to_the_final_fraction(run):
             CFG.lr_final_fraction)
 
 
-def test_constant_schedules_by_default_and_separate_encoders_train(monkeypatch):
+def test_constant_schedules_by_default_and_separate_encoders_train(monkeypatch, capsys):
     cfg = TrainConfig(seed=1, total_steps=40, learning_starts=20, batch_size=4, c1=4, c2=4,
                       hidden=8, buffer_capacity=50, eval_every=0, val_episodes=0,
                       shared_encoder=False, deploy="online")
     torch.manual_seed(cfg.seed)
     init = train_mod.build_actor_critic(cfg).actor.encoder.state_dict()
-    seen = _record_run(monkeypatch, cfg)
+    seen = _record_run(monkeypatch, cfg, progress=True)
+    assert f"{cfg.total_steps}/{cfg.total_steps}" in capsys.readouterr().err   # the bar
     after = seen.result.ac.actor.encoder.state_dict()
     assert all(not torch.equal(after[k], init[k]) for k in init)   # the actor's own encoder
     assert set(seen.sigmas) == {cfg.noise_sigma}
@@ -235,6 +236,9 @@ def check_episode_returns_and_validation_returns_are_the_sums_of_rewards(run):
     np.testing.assert_allclose([row["ret"] for row in train_rows], r.sum(axis=1), rtol=1e-12)
     v = np.array(run.envs[1].rewards).reshape(-1, CFG.val_episodes, ENV.horizon).sum(axis=2)
     np.testing.assert_allclose(run.result.val_returns, v.mean(axis=1), rtol=1e-12)
+    first = train_rows[0]                                  # ended before the first update
+    assert first["step"] <= CFG.learning_starts
+    assert np.isnan(first["loss_q"]) and np.isnan(first["loss_pi"])
     val_rows = [row for row in run.result.curve if row["kind"] == "val"]
     assert [row["ret"] for row in val_rows] == run.result.val_returns
 

@@ -118,6 +118,32 @@ def test_actor_loss_trains_only_what_it_should(shared):
     torch.testing.assert_close(loss_pi, expected)
 
 
+def test_actor_loss_penalty_and_info_with_u_of_order_one():
+    ac = small_ac(shared=True)
+    with torch.no_grad():
+        ac.actor.head[-1].weight.mul_(300.0)               # u of order 1, not 1e-3
+    b = random_batch()
+    with torch.no_grad():
+        u = ac.actor.pre_tanh(b.obs)
+        q_pi = ac.critic(b.obs, torch.tanh(u))
+    assert float(u.abs().mean()) > 0.1
+    loss0, info = actor_loss(ac.actor, ac.critic, b.obs, pre_tanh_penalty=0.0)
+    loss2, _ = actor_loss(ac.actor, ac.critic, b.obs, pre_tanh_penalty=2.0)
+    torch.testing.assert_close(loss2 - loss0, 2.0 * (u ** 2).mean())
+    torch.testing.assert_close(info["u"], u)
+    torch.testing.assert_close(info["q_pi"], q_pi)
+
+
+def test_critic_loss_at_gamma_zero_never_evaluates_the_targets():
+    ac = small_ac(shared=False)
+
+    def refuse(*args):
+        raise AssertionError("target network evaluated at gamma = 0")
+    b = random_batch()
+    _, info = critic_loss(ac.critic, refuse, refuse, b, gamma=0.0, reward_scale=3.0)
+    torch.testing.assert_close(info["backup"].reshape(-1), 3.0 * b.reward)
+
+
 # ------------------------------------------------------------------------ soft update
 def test_soft_update_arithmetic():
     src, tgt = torch.nn.Linear(3, 2), torch.nn.Linear(3, 2)
@@ -182,10 +208,22 @@ def test_buffer_uint8_storage_wraparound_and_memory():
     # each sample is a consistent transition
     torch.testing.assert_close(b.obs[:, 0, 0, 0].float(), b.reward)
     torch.testing.assert_close(b.next_obs[:, 0, 0, 0].float(), b.reward + 1)
-    with pytest.raises(TypeError):
+    with pytest.raises(TypeError, match="^obs must be uint8 images, got float32$"):
         buf.add(np.zeros((4, 4, 3), np.float32), [0], 0.0, np.zeros((4, 4, 3), np.uint8), False)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="^cannot sample from an empty ReplayBuffer$"):
         ReplayBuffer(obs_shape=(4, 4, 3), capacity=5).sample(1, np.random.default_rng(0))
+
+
+def test_buffer_stores_terminal_flags_and_actions_of_any_layout():
+    buf = ReplayBuffer(obs_shape=(2, 2, 3), capacity=4, act_dim=2)
+    o = np.zeros((2, 2, 3), np.uint8)
+    buf.add(o, np.array([[0.25, -0.5]]), 1.0, o, terminated=True)     # (1, 2) action
+    b = buf.sample(3, np.random.default_rng(0))                      # a one-entry buffer
+    assert torch.equal(b.terminated, torch.ones(3))
+    assert torch.equal(b.action, torch.tensor([[0.25, -0.5]] * 3))
+    buf.add(o, (0.75, 1.0), 0.0, o, terminated=False)
+    np.testing.assert_array_equal(buf.terminated[:2], [1.0, 0.0])
+    np.testing.assert_array_equal(buf.action[1], [0.75, 1.0])
 
 
 def test_buffer_default_capacity_memory_as_documented():

@@ -69,3 +69,27 @@ def test_oracle_speed_clips_and_handles_blank_frames():
     assert oracle_speed(100.0, *args) == cfg.v_min
     v = oracle_speed(np.array([0.0, 0.5, 100.0]), *args)
     np.testing.assert_allclose(v, [cfg.v_max, cfg.e_d * 40 / 0.5, cfg.v_min])
+
+
+def test_oracle_speed_of_float32_entropies_is_computed_in_float64():
+    cfg = PatrolConfig()
+    args = (cfg.e_d, cfg.fps, cfg.w_fov, cfg.v_min, cfg.v_max)
+    e_f = np.array([0.3, 0.7, 1.3], dtype=np.float32)
+    v = oracle_speed(e_f, *args)
+    assert v.dtype == np.float64
+    np.testing.assert_array_equal(v, [oracle_speed(float(e), *args) for e in e_f])
+
+
+def test_oracle_speed_of_a_numpy_scalar_is_a_python_float():
+    cfg = PatrolConfig()
+    args = (cfg.e_d, cfg.fps, cfg.w_fov, cfg.v_min, cfg.v_max)
+    v = oracle_speed(np.float32(0.5), *args)             # not a float: the array path
+    assert type(v) is float and v == pytest.approx(cfg.e_d * cfg.fps * cfg.w_fov / 0.5)
+
+
+def test_entropy_counts_a_grey_level_held_by_one_pixel():
+    f = np.full((64, 64), 90)
+    f[3, 5] = 200
+    p = 1 / 4096
+    assert entropy(_frame(f)) == pytest.approx(-(p * np.log2(p) + (1 - p) * np.log2(1 - p)),
+                                               rel=1e-12)

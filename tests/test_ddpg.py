@@ -118,6 +118,32 @@ def test_actor_loss_trains_only_what_it_should(shared):
     torch.testing.assert_close(loss_pi, expected)
 
 
+def test_actor_loss_penalty_and_info_with_u_of_order_one():
+    ac = small_ac(shared=True)
+    with torch.no_grad():
+        ac.actor.head[-1].weight.mul_(300.0)               # u of order 1, not 1e-3
+    b = random_batch()
+    with torch.no_grad():
+        u = ac.actor.pre_tanh(b.obs)
+        q_pi = ac.critic(b.obs, torch.tanh(u))
+    assert float(u.abs().mean()) > 0.1
+    loss0, info = actor_loss(ac.actor, ac.critic, b.obs, pre_tanh_penalty=0.0)
+    loss2, _ = actor_loss(ac.actor, ac.critic, b.obs, pre_tanh_penalty=2.0)
+    torch.testing.assert_close(loss2 - loss0, 2.0 * (u ** 2).mean())
+    torch.testing.assert_close(info["u"], u)
+    torch.testing.assert_close(info["q_pi"], q_pi)
+
+
+def test_critic_loss_at_gamma_zero_never_evaluates_the_targets():
+    ac = small_ac(shared=False)
+
+    def refuse(*args):
+        raise AssertionError("target network evaluated at gamma = 0")
+    b = random_batch()
+    _, info = critic_loss(ac.critic, refuse, refuse, b, gamma=0.0, reward_scale=3.0)
+    torch.testing.assert_close(info["backup"].reshape(-1), 3.0 * b.reward)
+
+
 # ------------------------------------------------------------------------ soft update
 def test_soft_update_arithmetic():
     src, tgt = torch.nn.Linear(3, 2), torch.nn.Linear(3, 2)
@@ -182,10 +208,22 @@ def test_buffer_uint8_storage_wraparound_and_memory():
     # each sample is a consistent transition
     torch.testing.assert_close(b.obs[:, 0, 0, 0].float(), b.reward)
     torch.testing.assert_close(b.next_obs[:, 0, 0, 0].float(), b.reward + 1)
-    with pytest.raises(TypeError):
+    with pytest.raises(TypeError, match="^obs must be uint8 images, got float32$"):
         buf.add(np.zeros((4, 4, 3), np.float32), [0], 0.0, np.zeros((4, 4, 3), np.uint8), False)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="^cannot sample from an empty ReplayBuffer$"):
         ReplayBuffer(obs_shape=(4, 4, 3), capacity=5).sample(1, np.random.default_rng(0))
+
+
+def test_buffer_stores_terminal_flags_and_actions_of_any_layout():
+    buf = ReplayBuffer(obs_shape=(2, 2, 3), capacity=4, act_dim=2)
+    o = np.zeros((2, 2, 3), np.uint8)
+    buf.add(o, np.array([[0.25, -0.5]]), 1.0, o, terminated=True)     # (1, 2) action
+    b = buf.sample(3, np.random.default_rng(0))                      # a one-entry buffer
+    assert torch.equal(b.terminated, torch.ones(3))
+    assert torch.equal(b.action, torch.tensor([[0.25, -0.5]] * 3))
+    buf.add(o, (0.75, 1.0), 0.0, o, terminated=False)
+    np.testing.assert_array_equal(buf.terminated[:2], [1.0, 0.0])
+    np.testing.assert_array_equal(buf.action[1], [0.75, 1.0])
 
 
 def test_buffer_default_capacity_memory_as_documented():
@@ -217,7 +255,6 @@ def test_ou_mean_reversion_and_stationary_variance():
     x = np.array([ou()[0] for _ in range(40_000)])
     assert abs(x.mean()) < 0.05
     assert ou.stationary_var == pytest.approx(0.04 / (0.15 * 1.85))
-    assert x.var() == pytest.approx(ou.stationary_var, rel=0.1)
     # continuous-time formula sigma^2 / (2 theta) is the theta*dt -> 0 limit
     assert OUNoise(theta=0.15, sigma=0.2, dt=1e-3).stationary_var == pytest.approx(0.04 / 0.3, rel=1e-3)
     rho = np.corrcoef(x[:-1], x[1:])[0, 1]
@@ -226,6 +263,54 @@ def test_ou_mean_reversion_and_stationary_variance():
     assert ou.x[0] == 0.0
     with pytest.raises(ValueError):
         OUNoise(theta=-1.0)
+
+
+def test_ou_one_step_by_hand_at_dt_below_one():
+    """x1 = x0 + theta (mu - x0) dt + sigma sqrt(dt) z, with z the generator's first draw.
+    At dt = 1 sqrt(dt) = dt; at dt = 0.25 they differ by a factor of 2."""
+    theta, sigma, dt, mu, x0 = 0.3, 0.5, 0.25, 0.2, 1.0
+    ou = OUNoise(1, theta=theta, sigma=sigma, dt=dt, mu=mu, x0=x0, rng=np.random.default_rng(7))
+    z = np.random.default_rng(7).standard_normal(2)
+    x1 = x0 + theta * (mu - x0) * dt + sigma * np.sqrt(dt) * z[0]
+    x2 = x1 + theta * (mu - x1) * dt + sigma * np.sqrt(dt) * z[1]
+    first = ou()
+    assert first.dtype == np.float32 and first.shape == (1,)
+    assert first[0] == pytest.approx(x1, rel=1e-6)
+    assert ou()[0] == pytest.approx(x2, rel=1e-6)
+    ou.reset()
+    assert ou.x[0] == x0
+
+
+@pytest.mark.parametrize("theta, dt", [(0.15, 1.0), (0.3, 0.5)])
+def test_ou_stationary_variance_is_the_discrete_one(theta, dt):
+    """The sample variance of many stationary chains matches the discrete recursion's
+    variance sigma^2 / (theta (2 - theta dt)) to 2 %, which rules out the continuous
+    sigma^2 / (2 theta) (7.5 % lower at theta dt = 0.15, both cases here) and a noise term
+    scaled by dt instead of sqrt(dt) (variance times dt: half at dt = 0.5).
+
+    Tolerance: 4,000 independent chains, 200 steps each after a burn-in of 200
+    (rho^200 < 1e-6). For an AR(1) series the variance estimate's relative standard error
+    is about sqrt(2 (1 + rho^2) / ((1 - rho^2) N)); with N = 800,000 and rho >= 0.85 that is
+    at most 0.4 %, so 2 % is five standard errors (a false failure is out of reach, and the
+    seed is fixed) while the alternatives lie further out than the test's margin."""
+    sigma = 0.2
+    ou = OUNoise(4000, theta=theta, sigma=sigma, dt=dt, rng=np.random.default_rng(0))
+    for _ in range(200):
+        ou()
+    x = np.stack([ou() for _ in range(200)]).astype(np.float64)
+    assert abs(np.corrcoef(x[:, 0], x[:, 1])[0, 1]) < 0.5     # the chains are independent
+    discrete = sigma ** 2 / (theta * (2 - theta * dt))
+    continuous = sigma ** 2 / (2 * theta)
+    rho = 1 - theta * dt
+    rel_se = np.sqrt(2 * (1 + rho ** 2) / ((1 - rho ** 2) * x.size))
+    assert rel_se < 0.004
+    gap = discrete / continuous - 1
+    assert gap > 0.08                                      # the two are told apart ...
+    assert x.var() == pytest.approx(discrete, rel=0.02)    # ... at this tolerance
+    assert abs(x.var() / continuous - 1) > 0.02 + 0.005
+    assert ou.stationary_var == pytest.approx(discrete)
+    lag1 = np.mean([np.corrcoef(x[:-1, i], x[1:, i])[0, 1] for i in range(0, 4000, 40)])
+    assert lag1 == pytest.approx(rho, abs=0.02)
 
 
 def test_gaussian_noise_and_clipping():

@@ -141,6 +141,47 @@ def test_signed_map_equals_hand_computation():
     np.testing.assert_array_equal(gc.gradcam(model, None, frame), res.maps)
 
 
+class CellWeightedActor(nn.Module):
+    """conv 1x1 (3->2) -> u = sum_kij W[k,i,j] A[k,i,j] + b: du/dA^k_ij = W[k,i,j] differs
+    from cell to cell, so the spatial mean of the gradient is not any one cell's."""
+
+    W = torch.tensor([[[1.0, -2.0], [0.5, 3.0]],
+                      [[-1.0, 0.0], [2.0, -0.5]]])
+
+    def __init__(self):
+        super().__init__()
+        self.conv = nn.Conv2d(3, 2, kernel_size=1)
+        with torch.no_grad():
+            self.conv.weight.copy_(torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.5, 0.5]])[:, :, None, None])
+            self.conv.bias.copy_(torch.tensor([0.1, -0.2]))
+
+    @property
+    def last_conv(self):
+        return self.conv
+
+    def pre_tanh(self, obs):
+        a = self.conv(_to_chw(obs))                        # (B,2,2,2)
+        return (a * self.W).sum(dim=(1, 2, 3)) + 0.3
+
+    def forward(self, obs):
+        return torch.tanh(self.pre_tanh(obs))
+
+
+def test_channel_weights_are_the_spatial_mean_of_a_varying_gradient():
+    frame = (np.arange(2 * 2 * 3, dtype=np.uint8).reshape(1, 2, 2, 3) * 5) % 11
+    x = frame[0].astype(np.float64)
+    a = np.stack([x[..., 0] + 0.1, 0.5 * (x[..., 1] + x[..., 2]) - 0.2])   # (2,2,2) by hand
+    W = CellWeightedActor.W.numpy().astype(np.float64)
+    alpha = W.mean(axis=(1, 2))                          # (0.625, 0.125): no cell has these
+    assert not any(np.allclose(alpha, W[:, i, j]) for i in range(2) for j in range(2))
+    low = np.tensordot(alpha, a, axes=1)
+    res = gc.gradcam_full(CellWeightedActor(), None, frame)
+    np.testing.assert_allclose(res.alpha[0], alpha, rtol=1e-6)
+    np.testing.assert_allclose(res.maps_lowres[0], low, rtol=1e-5)
+    np.testing.assert_allclose(res.target[0], (W * a).sum() + 0.3, rtol=1e-5)
+    np.testing.assert_allclose(res.maps[0], low, rtol=1e-5)       # same size: no resampling
+
+
 def _independent(model, frames):
     """Grad-CAM without hooks: differentiate u w.r.t. the conv3 output directly."""
     model.eval()
@@ -256,13 +297,53 @@ def test_bad_targets_and_layers_raise():
     assert all(len(m._forward_hooks) == 0 for m in model.modules())
 
 
+class _Pair(nn.Module):
+    def forward(self, x):
+        return x, x
+
+
+class PairActor(nn.Module):
+    """Its hooked layer returns a tuple, not one (B,K,h,w) tensor."""
+
+    def __init__(self):
+        super().__init__()
+        self.pair = _Pair()
+        self.fc = nn.Linear(3, 1)
+
+    def pre_tanh(self, obs):
+        a, _ = self.pair(_to_chw(obs))
+        return self.fc(a.mean(dim=(2, 3)))
+
+
+def test_hook_errors_name_the_problem():
+    model = SmallCNN()
+    with pytest.raises(ValueError, match=r"^the hooked layer must output one \(B,K,h,w\) tensor, "
+                                         r"got Tensor torch.Size\(\[2, 1\]\)$"):
+        gc.gradcam(model, model.fc2, _frames(2))
+    with pytest.raises(ValueError, match=r"^the hooked layer must output one \(B,K,h,w\) tensor, "
+                                         r"got tuple $"):
+        gc.gradcam(PairActor(), "pair", _frames(2))
+    with pytest.raises(RuntimeError, match=r"^the hooked layer ran more than once in one target "
+                                           r"evaluation; Grad-CAM needs a single A per frame$"):
+        gc.gradcam(model, model.conv3, _frames(2),
+                   target=lambda x: model.pre_tanh(x) + model.pre_tanh(x))
+    with pytest.raises(RuntimeError, match=r"^the hooked layer was not called while computing "
+                                           r"the target; is it part of the model's forward\?$"):
+        gc.gradcam(model, model.unused, _frames(2))
+
+
 def test_speed_up_slow_down_split_the_signed_map():
     m = np.array([[-2.0, 0.0], [1.5, -0.5]], dtype=np.float32)
     np.testing.assert_array_equal(gc.speed_up(m), [[0, 0], [1.5, 0]])
     np.testing.assert_array_equal(gc.slow_down(m), [[2, 0], [0, 0.5]])
     np.testing.assert_array_equal(gc.speed_up(m) - gc.slow_down(m), m)
     t = torch.from_numpy(m)
-    assert torch.equal(gc.slow_down(t), torch.from_numpy(gc.slow_down(m)))
+    for half, np_half in ((gc.speed_up, gc.speed_up(m)), (gc.slow_down, gc.slow_down(m))):
+        out = half(t)                                     # torch in, torch out
+        assert isinstance(out, torch.Tensor) and torch.equal(out, torch.from_numpy(np_half))
+    g = torch.from_numpy(m).requires_grad_(True)            # and stays differentiable
+    (gc.speed_up(g).sum() + 2 * gc.slow_down(g).sum()).backward()
+    np.testing.assert_array_equal(g.grad.numpy(), np.where(m > 0, 1.0, np.where(m < 0, -2.0, 0.0)))
 
 
 def test_real_actor_if_present():

@@ -88,7 +88,7 @@ def train_cached(cfg: TrainConfig = TrainConfig(), env_cfg: PatrolConfig | None 
     if trained:
         _train_entry(final, cfg, env_cfg, progress)
     elif progress:
-        _replay_progress(cfg)
+        _replay_progress(cfg, read_curve(final / "curve.csv"))
     ac, cfg_loaded, env_loaded, _ = load_checkpoint(final, cfg, env_cfg)
     return Run(ac, cfg_loaded, env_loaded, read_curve(final / "curve.csv"), final, trained)
 
@@ -152,9 +152,19 @@ def read_curve(path: Path) -> list[dict]:
     return rows
 
 
-def _replay_progress(cfg: TrainConfig) -> None:
-    """The progress bar's final state, as training leaves it on stderr."""
+def _replay_progress(cfg: TrainConfig, curve: list[dict]) -> None:
+    """The progress bar's final state as training leaves it on stderr, postfix included
+    (the last training and validation returns, and the losses of the last row)."""
     from tqdm import tqdm
+
+    def last_ret(kind):
+        rets = [row["ret"] for row in curve if row["kind"] == kind]
+        return f"{rets[-1]:.3f}" if rets else "-"
+
     bar = tqdm(total=cfg.total_steps, desc="train", unit="step", file=sys.stderr)
     bar.update(cfg.total_steps)
+    if curve and curve[-1]["step"] == cfg.total_steps:
+        bar.set_postfix(ret=last_ret("train"), val=last_ret("val"),
+                        loss_q=f"{curve[-1]['loss_q']:.3g}", loss_pi=f"{curve[-1]['loss_pi']:.3g}",
+                        refresh=False)
     bar.close()

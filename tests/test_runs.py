@@ -1,4 +1,5 @@
 import ast
+import re
 
 import torch
 
@@ -53,4 +54,7 @@ def test_second_call_loads_the_same_run_and_prints_the_same(tmp_path, monkeypatc
     assert out1 == out2 == ""
     last_line = lambda err: err.replace("\r", "\n").strip().splitlines()[-1]
     assert "100%" in last_line(err1) and "100%" in last_line(err2)
+    # the replayed bar ends with the same postfix (returns and losses) as the trained one
+    postfix = lambda err: re.search(r"step/s, (.*)\]", last_line(err)).group(1)
+    assert postfix(err1) == postfix(err2) and "val=" in postfix(err1)
     assert not list(tmp_path.glob("*.tmp*"))  # no half-written entries left behind

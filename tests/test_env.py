@@ -20,8 +20,9 @@ def env():
     e.close()
 
 
-def test_check_env_passes_without_warnings():
-    env = gym.make(patrolbook.ENV_ID)
+@pytest.mark.parametrize("env_id", [patrolbook.ENV_ID, patrolbook.ENV_ID_V1])
+def test_check_env_passes_without_warnings(env_id):
+    env = gym.make(env_id)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         check_env(env.unwrapped)

@@ -3,12 +3,10 @@
 import math
 import subprocess
 import sys
-import warnings
 
 import gymnasium as gym
 import numpy as np
 import pytest
-from gymnasium.utils.env_checker import check_env
 
 import patrolbook
 from patrolbook.config import PatrolConfig
@@ -28,13 +26,6 @@ def env():
     e = gym.make(patrolbook.ENV_ID_V1)
     yield e
     e.close()
-
-
-def test_check_env_passes_without_warnings():
-    env = gym.make(patrolbook.ENV_ID_V1)
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        check_env(env.unwrapped)
 
 
 def test_dict_observation_image_and_speed(env):

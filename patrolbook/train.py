@@ -278,6 +278,9 @@ def train(cfg: TrainConfig = TrainConfig(), env_cfg: PatrolConfig | None = None,
     write_dir = _write_dir(Path(out_dir), overwrite) if out_dir is not None else None
     staged = write_dir is not None and write_dir != Path(out_dir)
     threads, deterministic = torch.get_num_threads(), torch.are_deterministic_algorithms_enabled()
+    # The first call imports torch._inductor (about a second). Made here, before the bar
+    # shows, so a Ctrl-C in the run never interrupts that import and breaks the restore below.
+    torch.use_deterministic_algorithms(deterministic)
     bar = _progress(cfg.total_steps, progress)
     try:
         res = _train(cfg, env_cfg or PatrolConfig(), write_dir, bar)

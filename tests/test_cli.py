@@ -172,10 +172,14 @@ def test_ctrl_c_keeps_the_last_checkpoint_and_scoring_says_unfinished(tmp_path):
     assert "unfinished run" in one_line(r.stderr) and f"step {step:,} of 20,000" in r.stderr
 
 
-def test_ctrl_c_before_the_first_checkpoint_says_nothing_was_kept(tmp_path):
+# torch imports parts of itself lazily in the first second of a run; a Ctrl-C at any moment
+# of it must still end in the one line
+@pytest.mark.parametrize("delay", [0.0, 0.3, 1.0])
+def test_ctrl_c_before_the_first_checkpoint_says_nothing_was_kept(tmp_path, delay):
     d = tmp_path / "run"
     run = Running("train", "--seed", 0, "--out", d, *long(val_episodes=0))
     run.wait_for(lambda: "train:" in run.err)  # the progress bar: training has started
+    time.sleep(delay)
     rc, out, err = run.stop(signal.SIGINT)
     assert rc == 130 and out == "" and "Traceback" not in err
     assert err.strip().splitlines()[-1] == ("patrolbook train: interrupted; nothing was kept "

@@ -9,4 +9,5 @@ chapters:
   - file: 05_training
   - file: 06_gradcam
   - file: 07_full_training
+  - file: 08_physical_patrol
   - file: bibliography

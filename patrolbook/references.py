@@ -5,7 +5,8 @@ On the same episodes (one seed = one episode, `env.reset(seed=seed)`):
 - **optimum**: the hindsight-optimal plan of `planner.optimal_plan` (it sees the future
   floor), replayed in the env;
 - **causal**: `causal_policy` (defined here: training needs neither it nor the planner),
-  which reads only the frame and its speed and states a prior about the unseen floor;
+  which reads only the frame and its speed and states its priors about the unseen floor,
+  with its speed cap chosen on `baselines.TUNING_SEEDS` (`tune_cap`);
 - **greedy**: `baselines.greedy_policy`, the frame's oracle speed under the limit;
 - **const**: the best constant speed, chosen on `baselines.TUNING_SEEDS` in v1;
 - **random**: `baselines.random_policy(seed)`.
@@ -27,8 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .baselines import (TUNING_SEEDS, Policy, best_constant_speed, constant_policy,
-                        greedy_policy, make_env, random_policy, rollout)
+from .baselines import (SPEED_GRID_STEP, TUNING_SEEDS, Policy, best_constant_speed,
+                        constant_policy, greedy_policy, make_env, mean_return, random_policy,
+                        rollout, speed_grid)
 from .config import PatrolConfig
 from .env import ENV_ID_V1, speed_to_action
 from .evaluate import normalized_score
@@ -46,15 +48,18 @@ CAUSAL_BAND = 16
 """Leading columns whose continuation the causal reference assumes, pixels (1 m)."""
 
 
-def causal_policy(cfg: PatrolConfig, band: int = CAUSAL_BAND,
+def causal_policy(cfg: PatrolConfig, v_cap: float | None = None, band: int = CAUSAL_BAND,
                   knows_direction: bool = False) -> Policy:
-    """A planner that sees what a v1 agent sees, the frame and its own speed, and states a
-    prior about the floor it cannot see: the crowd at the leading edge continues (the
-    unseen floor repeats the leading `band` columns).
+    """A planner that sees what a v1 agent sees, the frame and its own speed, with two
+    priors about the floor it cannot see:
 
-    From the frame so extended it predicts the oracle speed v*(d) of the frame d metres
-    ahead (d = 0 .. w_fov, one column apart) and commands the fastest speed from which it
-    can still brake to every v*(d) in time: min_d sqrt(v*(d)^2 + 2 a_max d).
+    - *continuation*: the crowd at the leading edge continues (the unseen floor repeats
+      the leading `band` columns). From the frame so extended it predicts the oracle
+      speed v*(d) of the frame d metres ahead (d = 0 .. w_fov, one column apart) and
+      commands the fastest speed from which it can still brake to every v*(d) in time:
+      min_d sqrt(v*(d)^2 + 2 a_max d);
+    - *caution*: a crowd may begin just beyond the frame at any moment, so it never
+      commands more than `v_cap` m/s (None: no cap; `tune_cap` chooses one).
 
     The frame does not show which way the robot drives. Unless `knows_direction` (then it
     reads `info["direction"]`, which the agent's observation does not carry), both edges
@@ -63,22 +68,43 @@ def causal_policy(cfg: PatrolConfig, band: int = CAUSAL_BAND,
     n = cfg.frame_size
     if not 1 <= band <= n:
         raise ValueError(f"band must be 1..frame_size ({n}) columns, got {band}")
+    if v_cap is not None and not cfg.v_min <= v_cap <= cfg.v_max:
+        raise ValueError(f"v_cap must lie in [v_min, v_max] = [{cfg.v_min}, {cfg.v_max}], "
+                         f"got {v_cap}")
     d = np.arange(n + 1) / cfg.px_per_m  # look-ahead distances, m
+    cap = cfg.v_max if v_cap is None else v_cap
 
-    def command(g):  # g: grey frame, travel to the right
-        ahead = np.tile(g[:, n - band:], (1, -(-n // band)))[:, :n]
-        e = window_entropies(np.concatenate([g, ahead], axis=1), n)
+    reps = -(-n // band)
+
+    def commands(g):  # (travelling left, travelling right), from one extended frame
+        left = np.tile(g[:, band - 1::-1], (1, reps))[:, :n][:, ::-1]
+        right = np.tile(g[:, n - band:], (1, reps))[:, :n]
+        e = window_entropies(np.concatenate([left, g, right], axis=1), n)
         v_star = oracle_speed(e, cfg.e_d, cfg.fps, cfg.w_fov, cfg.v_min, cfg.v_max)
-        return float(np.min(np.sqrt(v_star ** 2 + 2 * cfg.a_max * d)))
+        brake = np.sqrt(np.stack([v_star[n::-1], v_star[n:]]) ** 2 + 2 * cfg.a_max * d)
+        return brake.min(axis=1)  # window n + k (k = -n..n) is the frame k columns on
 
     def act(obs, info):
-        g = gray(obs["image"])
+        v_left, v_right = commands(gray(obs["image"]))
         if knows_direction:
-            v_cmd = command(g if info["direction"] > 0 else g[:, ::-1])
+            v_cmd = v_right if info["direction"] > 0 else v_left
         else:
-            v_cmd = min(command(g), command(g[:, ::-1]))
-        return np.array([speed_to_action(min(v_cmd, cfg.v_max), cfg)])
+            v_cmd = min(v_left, v_right)
+        return np.array([speed_to_action(min(float(v_cmd), cap), cfg)])
     return act
+
+
+def tune_cap(cfg: PatrolConfig, seeds=TUNING_SEEDS,
+             step: float = SPEED_GRID_STEP) -> tuple[float, np.ndarray, np.ndarray]:
+    """Grid search, as for the best constant speed, for the `v_cap` of `causal_policy`
+    with the best mean return on `seeds` (tuning seeds: below 100,000) in PatrolAisle-v1.
+    Returns (best cap, grid, mean return at each grid cap)."""
+    if any(s >= 100_000 for s in seeds):
+        raise ValueError("tuning seeds must be below 100,000: evaluation seeds stay unseen")
+    env = make_env(cfg, ENV_ID_V1)
+    grid = speed_grid(cfg, step)
+    returns = np.array([mean_return(env, causal_policy(cfg, v), seeds) for v in grid])
+    return float(grid[int(np.argmax(returns))]), grid, returns
 
 
 def cache_key(cfg: PatrolConfig) -> dict:
@@ -95,7 +121,9 @@ def physical_references(cfg: PatrolConfig | None = None, seeds=range(100_000, 10
                         cache: str | os.PathLike | None = None) -> dict:
     """Per-seed returns of every reference policy on PatrolAisle-v1, and their summary.
 
-    Returns dict(seeds, const_speed, returns={policy: [return per seed]},
+    Returns dict(seeds, const_speed, v_cap and cap_curve (the causal reference's cap and
+    `tune_cap`'s (grid, mean returns) on the tuning seeds),
+    returns={policy: [return per seed]},
     mean={policy: mean return}, normalized={policy: normalized score of the means}).
     `cache` is a JSON file (None: compute without caching).
     """
@@ -110,19 +138,26 @@ def physical_references(cfg: PatrolConfig | None = None, seeds=range(100_000, 10
         v_const, _, _ = best_constant_speed(cfg, TUNING_SEEDS, env_id=ENV_ID_V1)
         found["const"] = {"key": key, "seed": "const", "const_speed": v_const}
         entries = _write(cache, entries, found["const"])
-    v_const = found["const"]["const_speed"]
+    if "cap" not in found:
+        v_cap, caps, cap_returns = tune_cap(cfg)
+        found["cap"] = {"key": key, "seed": "cap", "v_cap": v_cap, "caps": caps.tolist(),
+                        "cap_returns": cap_returns.tolist()}
+        entries = _write(cache, entries, found["cap"])
+    v_const, v_cap = found["const"]["const_speed"], found["cap"]["v_cap"]
     for s in seeds:
         if s not in found:
-            found[s] = {"key": key, "seed": s, "returns": _returns(cfg, s, v_const)}
+            found[s] = {"key": key, "seed": s, "returns": _returns(cfg, s, v_const, v_cap)}
             entries = _write(cache, entries, found[s])
     returns = {p: [found[s]["returns"][p] for s in seeds] for p in POLICIES}
     mean = {p: float(np.mean(r)) for p, r in returns.items()}
-    return {"seeds": seeds, "const_speed": v_const, "returns": returns, "mean": mean,
+    return {"seeds": seeds, "const_speed": v_const, "v_cap": v_cap,
+            "cap_curve": (np.array(found["cap"]["caps"]), np.array(found["cap"]["cap_returns"])),
+            "returns": returns, "mean": mean,
             "normalized": {p: normalized_score(mean[p], mean["const"], mean["optimum"])
                            for p in POLICIES}}
 
 
-def _returns(cfg: PatrolConfig, seed: int, v_const: float) -> dict:
+def _returns(cfg: PatrolConfig, seed: int, v_const: float, v_cap: float) -> dict:
     env = make_env(cfg, ENV_ID_V1)
     plan = optimal_plan(cfg, seed)
     actions = iter(plan.actions(cfg))
@@ -131,7 +166,7 @@ def _returns(cfg: PatrolConfig, seed: int, v_const: float) -> dict:
         raise RuntimeError(f"seed {seed}: the plan earns {replay} in the env but the planner "
                            f"reports {plan.ret}")
     return {"optimum": replay,
-            "causal": rollout(env, causal_policy(cfg), seed).ret,
+            "causal": rollout(env, causal_policy(cfg, v_cap), seed).ret,
             "greedy": rollout(env, greedy_policy(cfg), seed).ret,
             "const": rollout(env, constant_policy(v_const, cfg), seed).ret,
             "random": rollout(env, random_policy(seed), seed).ret}

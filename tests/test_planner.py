@@ -137,17 +137,44 @@ def test_references_cached_per_seed(tmp_path, monkeypatch):
     assert first["normalized"]["optimum"] == 1.0 and first["normalized"]["const"] == 0.0
     assert first["returns"]["greedy"][0] <= first["returns"]["optimum"][0] + 1e-9
     entries = json.loads(cache.read_text())
-    assert {e["seed"] for e in entries} == {"const", SEED}
+    assert {e["seed"] for e in entries} == {"const", "cap", SEED}
 
     def fail(*args, **kwargs):
         raise AssertionError("recomputed a cached reference")
     monkeypatch.setattr(references, "optimal_plan", fail)
     monkeypatch.setattr(references, "best_constant_speed", fail)
-    assert references.physical_references(cfg, [SEED], cache) == first
+    monkeypatch.setattr(references, "tune_cap", fail)
+    again = references.physical_references(cfg, [SEED], cache)
+    caps, cap_returns = again.pop("cap_curve")
+    np.testing.assert_array_equal(caps, first.pop("cap_curve")[0])
+    assert again == first and caps[int(np.argmax(cap_returns))] == again["v_cap"]
     with pytest.raises(AssertionError, match="recomputed"):  # another config is another key
         references.physical_references(cfg.replace(a_max=1.0), [SEED], cache)
     with pytest.raises(ValueError, match="seeds"):
         references.physical_references(cfg, [-1], cache)
+
+
+def test_causal_policy_keeps_under_its_cap_and_validates_it():
+    env = make_env(CFG, ENV_ID_V1)
+    free = rollout(env, causal_policy(CFG), SEED)
+    capped = rollout(env, causal_policy(CFG, v_cap=1.0), SEED)
+    assert free.speeds.max() > 1.5  # uncapped, it drives fast on the empty floor
+    assert capped.speeds.max() <= 1.0 + 1e-12
+    for bad in (0.1, 2.5):
+        with pytest.raises(ValueError, match="v_cap"):
+            causal_policy(SHORT, v_cap=bad)
+
+
+def test_tune_cap_picks_the_best_cap_on_the_tuning_seeds():
+    cfg = CFG.replace(horizon=60)
+    seeds = (90_000, 90_001)
+    best, grid, returns = references.tune_cap(cfg, seeds, step=0.5)
+    env = make_env(cfg, ENV_ID_V1)
+    by_hand = [np.mean([rollout(env, causal_policy(cfg, v), s).ret for s in seeds]) for v in grid]
+    np.testing.assert_allclose(returns, by_hand, rtol=0, atol=1e-12)
+    assert best == grid[int(np.argmax(by_hand))] and len(set(np.round(by_hand, 9))) > 1
+    with pytest.raises(ValueError, match="tuning seeds"):
+        references.tune_cap(cfg, (100_000,))
 
 
 def test_env_ids():

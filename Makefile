@@ -147,6 +147,9 @@ MUTATE_FUNCS := \
 	'patrolbook.ddpg.xǁReplayBufferǁsample__*' \
 	'patrolbook.train.x__train__*' 'patrolbook.train.x_make_noise__*' \
 	'patrolbook.train.x_validate__*' 'patrolbook.train.x_actor_policy__*' \
+	'patrolbook.train.x_learning_progress__*' 'patrolbook.train.x_noise_sigma__*' \
+	'patrolbook.train.x_lr_factor__*' 'patrolbook.train.x__optimizers__*' \
+	'patrolbook.train.x__set_lr__*' \
 	'patrolbook.gradcam.x__gradcam_chunk__*' 'patrolbook.gradcam.x_gradcam__*' \
 	'patrolbook.gradcam.x_speed_up__*' 'patrolbook.gradcam.x_slow_down__*'
 

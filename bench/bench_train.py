@@ -1,7 +1,6 @@
 """Training throughput: env steps/s and gradient updates/s of a short DDPG run with the
-default TrainConfig, and how the wall time splits between the environment, acting (actor
-forward), the replay buffer and the update (forward-backward-step); then the cost of one
-update at 1 and 2 torch threads.
+default TrainConfig; the share of the wall time that the updates take (the same run with
+and without updates); then the cost of one update at 1 and 2 torch threads.
 
 Kept short (about 30 s on 2 shared cores): 1,500 env steps, 1,000 updates.
 """
@@ -56,17 +55,16 @@ def _update_ms(cfg: TrainConfig, threads: int, n: int = 30) -> float:
 def main() -> None:
     cfg = TrainConfig(total_steps=STEPS, learning_starts=LEARNING_STARTS, eval_every=0,
                       val_episodes=0)
-    res = train(cfg, progress=False)
-    t = res.timing
-    busy = t["env"] + t["act"] + t["buffer"] + t["update"]
+    t = train(cfg, progress=False).timing
+    t0 = train(cfg.replace(learning_starts=STEPS - 1), progress=False).timing  # one update
+    update_s = t["total"] - t0["total"]
     print(f"training (default TrainConfig, {STEPS:,} env steps, {t['updates']:,} updates, "
           f"batch {cfg.batch_size}, threads {cfg.threads}): {t['total']:.1f} s wall")
-    print(f"  env steps/s (whole loop):    {STEPS / t['total']:8.1f}")
-    print(f"  env steps/s (env.step only): {STEPS / t['env']:8.1f}")
-    print(f"  gradient updates/s:          {t['updates'] / t['update']:8.1f} "
-          f"({t['update'] / t['updates'] * 1e3:.1f} ms per critic+actor update)")
-    for k in ("env", "act", "buffer", "update"):
-        print(f"  share {k:<7} {t[k] / busy:6.1%}  ({t[k]:.1f} s)")
+    print(f"  env steps/s (whole loop):          {STEPS / t['total']:8.1f}")
+    print(f"  env steps/s (loop without updates): {STEPS / t0['total']:8.1f}")
+    print(f"  gradient updates/s:                {(t['updates'] - 1) / update_s:8.1f} "
+          f"({update_s / (t['updates'] - 1) * 1e3:.1f} ms per critic+actor update)")
+    print(f"  share of the wall time in updates: {update_s / t['total']:6.1%}")
     for threads in (1, 2):
         print(f"  one update at {threads} thread(s): {_update_ms(cfg, threads):.1f} ms")
     torch.set_num_threads(cfg.threads)

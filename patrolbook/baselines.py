@@ -21,12 +21,11 @@ import numpy as np
 
 from .config import PatrolConfig
 from .env import ENV_ID, speed_to_action
+from .seeds import TUNING_SEEDS, check_tuning_seeds
 
 Policy = Callable[[np.ndarray, dict], np.ndarray]
 """A policy maps (observation, info) to an action of shape (1,) in [-1, 1]."""
 
-TUNING_SEEDS = tuple(range(90_000, 90_005))
-"""Seeds on which the best constant speed is chosen: below 100,000, apart from training's."""
 SPEED_GRID_STEP = 0.05
 """Resolution of the constant-speed grid search, m/s."""
 
@@ -123,8 +122,7 @@ def best_constant_speed(cfg: PatrolConfig | None = None, seeds=TUNING_SEEDS,
     defaults. Returns (best speed, grid, mean return at each grid speed).
     """
     cfg = cfg or PatrolConfig()
-    if any(s >= 100_000 for s in seeds):
-        raise ValueError("tuning seeds must be below 100,000: evaluation seeds stay unseen")
+    check_tuning_seeds(seeds)
     env = make_env(cfg, env_id)
     grid = speed_grid(cfg, step)
     returns = np.array([mean_return(env, constant_policy(v, cfg), seeds) for v in grid])

@@ -19,37 +19,16 @@ from pathlib import Path
 
 import numpy as np
 
-from patrolbook.baselines import (TUNING_SEEDS, best_constant_speed, constant_policy,
-                                  make_env, mean_return, oracle_policy, random_policy,
-                                  rollout)
+from patrolbook.baselines import (best_constant_speed, constant_policy, make_env, mean_return,
+                                  oracle_policy, random_policy, rollout)
 from patrolbook.config import PatrolConfig
+from patrolbook.seeds import EVAL_SEED0, TUNING_SEEDS, check_eval_seeds, eval_seeds
 from patrolbook.storage import atomic_write_text
 from patrolbook.train import actor_policy
 
 __all__ = ["EVAL_SEED0", "eval_seeds", "check_eval_seeds", "normalized_score",
            "baselines_for", "read_baselines", "write_baselines", "compute_baselines",
            "evaluate_actor", "load_scored_run"]
-
-EVAL_SEED0 = 100_000
-"""Evaluation seeds are EVAL_SEED0, EVAL_SEED0 + 1, ...: disjoint from training (< 90,000),
-tuning (90,000..) and validation (95,000..) seeds."""
-
-
-def check_eval_seeds(seeds) -> list[int]:
-    seeds = [int(s) for s in seeds]
-    low = [s for s in seeds if s < EVAL_SEED0]
-    if low:
-        raise ValueError(f"evaluation seeds must be >= {EVAL_SEED0:,} (seeds below are used "
-                         f"for training, tuning and validation); got {low}")
-    if not seeds:
-        raise ValueError("need at least one evaluation seed")
-    return seeds
-
-
-def eval_seeds(episodes: int, seed: int = EVAL_SEED0) -> list[int]:
-    if episodes < 1:
-        raise ValueError(f"episodes must be >= 1, got {episodes}")
-    return check_eval_seeds(range(seed, seed + episodes))
 
 
 def normalized_score(r_agent: float, r_const: float, r_oracle: float) -> float:

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .baselines import (SPEED_GRID_STEP, TUNING_SEEDS, Policy, best_constant_speed,
+from .baselines import (SPEED_GRID_STEP, Policy, best_constant_speed,
                         constant_policy, greedy_policy, make_env, mean_return, random_policy,
                         rollout, speed_grid)
 from .config import PatrolConfig
@@ -36,11 +36,12 @@ from .env import ENV_ID_V1, speed_to_action
 from .evaluate import normalized_score
 from .planner import DS, LEVELS_PER_STEP, optimal_plan, window_entropies
 from .reward import gray, oracle_speed
+from .seeds import EVAL_SEED0, TUNING_SEEDS, check_tuning_seeds
 from .storage import atomic_write_text
 
 POLICIES = ("optimum", "causal", "greedy", "const", "random")
 CODE_MODULES = ("baselines", "camera", "config", "env", "planner", "references", "reward",
-                "world")
+                "seeds", "world")
 """The modules whose source determines the references (the cache key hashes them)."""
 _PACKAGE = Path(__file__).resolve().parent
 
@@ -99,8 +100,7 @@ def tune_cap(cfg: PatrolConfig, seeds=TUNING_SEEDS,
     """Grid search, as for the best constant speed, for the `v_cap` of `causal_policy`
     with the best mean return on `seeds` (tuning seeds: below 100,000) in PatrolAisle-v1.
     Returns (best cap, grid, mean return at each grid cap)."""
-    if any(s >= 100_000 for s in seeds):
-        raise ValueError("tuning seeds must be below 100,000: evaluation seeds stay unseen")
+    check_tuning_seeds(seeds)
     env = make_env(cfg, ENV_ID_V1)
     grid = speed_grid(cfg, step)
     returns = np.array([mean_return(env, causal_policy(cfg, v), seeds) for v in grid])
@@ -117,7 +117,7 @@ def cache_key(cfg: PatrolConfig) -> dict:
             "tuning_seeds": list(TUNING_SEEDS)}
 
 
-def physical_references(cfg: PatrolConfig | None = None, seeds=range(100_000, 100_010),
+def physical_references(cfg: PatrolConfig | None = None, seeds=range(EVAL_SEED0, EVAL_SEED0 + 10),
                         cache: str | os.PathLike | None = None) -> dict:
     """Per-seed returns of every reference policy on PatrolAisle-v1, and their summary.
 

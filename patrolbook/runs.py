@@ -37,8 +37,8 @@ from .storage import atomic_write_text, file_digest, remove_stale
 from .train import RUN_FILES, TrainConfig, load_checkpoint, train
 
 PACKAGE_DIR = Path(__file__).resolve().parent
-TRAINING_MODULES = ("baselines", "camera", "config", "ddpg", "env", "nets", "reward", "storage",
-                    "train", "world")
+TRAINING_MODULES = ("baselines", "camera", "config", "ddpg", "env", "nets", "reward", "seeds",
+                    "storage", "train", "world")
 """The modules `train` imports, directly or not (a test checks the list is complete)."""
 
 

@@ -1,57 +1,17 @@
 """DDPG training on the patrol environment: one loop, readable top to bottom.
 
 ``train(TrainConfig(...))`` builds the networks, the replay buffer and the noise, and runs
-the loop of Spinning Up's pseudocode with the small tested functions of
-``patrolbook.ddpg``. It writes (when given ``out_dir``)
+the loop of Spinning Up's DDPG pseudocode with the small tested functions of
+``patrolbook.ddpg``. Given ``out_dir`` it writes
 
-* ``checkpoint.pt``  weights + ``TrainConfig`` + the env's ``PatrolConfig`` as plain dicts,
-  written atomically (temp file + ``os.replace``), read back with
-  ``torch.load(weights_only=True)`` by :func:`load_checkpoint`;
-* ``curve.csv``      one row per finished episode and per validation (deterministic: no
-  wall-clock columns, so a re-run with the same seed gives the same file).
+* ``checkpoint.pt``: weights, the ``TrainConfig`` and the env's ``PatrolConfig`` as plain
+  dicts, written atomically and read back with ``torch.load(weights_only=True)`` by
+  :func:`load_checkpoint`;
+* ``curve.csv``: one row per finished training episode and per validation, with no
+  wall-clock columns, so a re-run with the same seed writes the same file.
 
-Why ``gamma = 0`` by default
-----------------------------
-The reward ``r_t = -|E_d - E_f(o_t) v_t / (fps w_FOV)|`` depends only on the frame the
-speed was chosen on and on that speed. The action's only influence on the future is
-*where* the robot is next, and at the per-frame oracle speed every unclipped frame earns
-the best possible reward, 0. So the greedy per-frame policy is optimal for every gamma
-(up to the clipped frames), and the problem is a contextual bandit. ``gamma = 0`` turns
-the critic into a plain regression of the (scaled) reward, with no bootstrapping from a
-moving target: the target networks are not evaluated in the loss (``critic_loss``
-shortcut); they are still Polyak-averaged, and that average is the deployed actor
-(``deploy="target"``). ``gamma > 0`` is supported (tested). Measured on training seed 0,
-everything else at the defaults (4,000 steps): gamma = 0.9 scores 0.83 online / 0.75
-averaged, against 0.95 / 0.95 at gamma = 0, and each update costs more (the target nets
-run on s'). Bootstrapping only adds the noise of a moving target to a problem whose
-value does not depend on the future.
-
-Other measured choices (normalized score on evaluation seeds 100000-100009)
----------------------------------------------------------------------------
-* Supervised ceiling: the same actor (16/32 channels, entropy_pool, hidden 64)
-  regressed onto the oracle with the true per-frame cost as loss, 2,500 Adam steps of
-  batch 32 on 3,500 frames from 5 training-seed episodes at random speeds: 0.946. DDPG
-  with the same number of updates reaches 0.70-0.95 depending on the seed, the critic
-  being the bottleneck: on a bad seed the critic's argmax over a was off by ~0.06 in
-  action on crowded frames and the actor followed it exactly.
-* Threads: one update (critic + actor, batch 32, default nets) took 33 ms at 1 thread
-  and 787 ms at 2 (``bench/bench_train.py`` at load average ~5.7 on the shared 2-core
-  machine: OpenMP workers spin-wait for busy cores); the test's tiny nets: 7.6 vs 109 ms
-  CPU. So ``threads = 1``.
-* Time shares of a run (bench_train, 1,500 steps): update 90 %, env 5 %, acting 4 %,
-  buffer 1.5 %. The image pipeline (uint8 -> float, permute) is inside the update.
-* Reward scale: ``reward_scale = 1`` (seed 0) scores 0.77 online / 0.83 averaged,
-  against 0.95 with 100 (one seed; likely causes, not isolated: the fixed
-  ``pre_tanh_penalty`` weighs 100x more against a Q of scale 1e-2, and Adam's step is
-  large relative to such small targets).
-* Shared encoder: 16 ms vs 29 ms CPU per update for separate encoders (``nets``).
-* Tried and not kept: batch 64 (2x cost, seed 2: 0.76), LayerNorm trunk (seed 2: 0.79),
-  bilinear critic input [h, a, a*h] (0.92/0.90/0.82), lr decay to 10 % (0.94/0.81/0.86),
-  noise sigma decaying to 0.03 (0.86/0.92/0.63), Gaussian sigma 0.6 at 4,000 steps
-  (online 0.90/0.78/0.84).
-
-Validation episodes use seeds below 100,000 (``VAL_SEED0``); training episodes use
-``seed * 1000 + k``. Evaluation (``patrolbook.evaluate``) uses seeds >= 100,000 only.
+Seeds come from ``patrolbook.seeds``: training episodes ``seeds.train_seed``, validation
+``seeds.validation_seeds``; evaluation seeds are never used here.
 """
 
 from __future__ import annotations
@@ -76,6 +36,7 @@ from patrolbook.ddpg import (GaussianNoise, OUNoise, ReplayBuffer, actor_loss, c
                              explore, make_target, soft_update)
 from patrolbook.env import ENV_ID
 from patrolbook.nets import Actor, ActorCritic, Critic, Encoder
+from patrolbook.seeds import MAX_TRAIN_SEED, VAL_SEED0, train_seed, validation_seeds
 from patrolbook.storage import (DamagedFileError, atomic_write_bytes, atomic_write_text,
                                 check_output_dir, check_torch_file, remove_stale)
 
@@ -84,11 +45,8 @@ __all__ = ["TrainConfig", "TrainResult", "train", "holds_run", "RUN_FILES", "bui
            "save_checkpoint", "load_checkpoint", "CheckpointError", "VAL_SEED0",
            "CHECKPOINT_FORMAT"]
 
-VAL_SEED0 = 95_000
-"""First validation seed: below 100,000 (evaluation's), above training's seed*1000+k."""
 CHECKPOINT_FORMAT = "patrolbook-ddpg-checkpoint"
 CHECKPOINT_VERSION = 1
-MAX_TRAIN_SEED = 89  # seed*1000 + k must stay below the tuning seeds (90,000)
 
 
 @dataclass(frozen=True)
@@ -210,8 +168,7 @@ class TrainResult:
     ac: ActorCritic
     curve: list[dict]
     timing: dict
-    """seconds: total, env, act (actor forward for acting), buffer (add+sample),
-    update (forward-backward-step), eval; and counts: env_steps, updates."""
+    """``total``: wall seconds of the run; ``env_steps`` and ``updates``: counts."""
     checkpoint: Path | None = None
     val_returns: list[float] = field(default_factory=list)
 
@@ -236,6 +193,25 @@ def make_noise(cfg: TrainConfig, rng: np.random.Generator):
     if cfg.noise == "ou":
         return OUNoise(1, theta=cfg.ou_theta, sigma=cfg.noise_sigma, dt=cfg.ou_dt, rng=rng)
     return GaussianNoise(1, sigma=cfg.noise_sigma, rng=rng)
+
+
+def learning_progress(cfg: TrainConfig, t: int) -> float:
+    """Share of the learning phase done at step t: 0 at learning_starts, towards 1 at the end."""
+    return (t - cfg.learning_starts) / max(1, cfg.total_steps - cfg.learning_starts)
+
+
+def noise_sigma(cfg: TrainConfig, t: int) -> float:
+    """Exploration sigma at step t >= learning_starts: ``noise_sigma``, or linear from it to
+    ``noise_sigma_final``."""
+    if cfg.noise_sigma_final is None:
+        return cfg.noise_sigma
+    return cfg.noise_sigma + (cfg.noise_sigma_final - cfg.noise_sigma) * learning_progress(cfg, t)
+
+
+def lr_factor(cfg: TrainConfig, t: int) -> float:
+    """Learning-rate multiplier at step t: 1 at learning_starts, linear to
+    ``lr_final_fraction``."""
+    return 1.0 - (1.0 - cfg.lr_final_fraction) * learning_progress(cfg, t)
 
 
 def actor_policy(actor: Actor):
@@ -282,8 +258,10 @@ def train(cfg: TrainConfig = TrainConfig(), env_cfg: PatrolConfig | None = None,
     # shows, so a Ctrl-C in the run never interrupts that import and breaks the restore below.
     torch.use_deterministic_algorithms(deterministic)
     bar = _progress(cfg.total_steps, progress)
+    t_start = time.perf_counter()
     try:
         res = _train(cfg, env_cfg or PatrolConfig(), write_dir, bar)
+        res.timing["total"] = time.perf_counter() - t_start
         if staged:
             for name in RUN_FILES:
                 os.replace(write_dir / name, Path(out_dir) / name)
@@ -312,9 +290,6 @@ def _write_dir(out: Path, overwrite: bool) -> Path:
 
 
 def _train(cfg: TrainConfig, env_cfg: PatrolConfig, out_dir, bar) -> TrainResult:
-    t_start = time.perf_counter()
-    timing = dict(env=0.0, act=0.0, buffer=0.0, update=0.0, eval=0.0, env_steps=0, updates=0)
-
     # --- reproducibility: seeds, threads, deterministic kernels
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.threads)
@@ -322,47 +297,33 @@ def _train(cfg: TrainConfig, env_cfg: PatrolConfig, out_dir, bar) -> TrainResult
     rng = np.random.default_rng(cfg.seed)
 
     # --- environment, networks and their targets, optimizers, buffer, noise
-    env = gym.make(ENV_ID, config=env_cfg)
-    val_env = gym.make(ENV_ID, config=env_cfg)
+    env, val_env = gym.make(ENV_ID, config=env_cfg), gym.make(ENV_ID, config=env_cfg)
     ac = build_actor_critic(cfg)
     actor, critic = ac.actor, ac.critic
     targ = make_target(ac)
-    critic_params = list(critic.parameters())                       # incl. a shared encoder
-    actor_params = (list(actor.trunk.parameters()) + list(actor.head.parameters())
-                    if cfg.shared_encoder else list(actor.parameters()))
-    opt_q = torch.optim.Adam(critic_params, lr=cfg.lr_critic)
-    opt_pi = torch.optim.Adam(actor_params, lr=cfg.lr_actor)
+    opt_q, opt_pi = _optimizers(cfg, ac)
     buf = ReplayBuffer(env.observation_space.shape, cfg.buffer_capacity, act_dim=1)
     noise = make_noise(cfg, rng)
-    val_seeds = [VAL_SEED0 + i for i in range(cfg.val_episodes)]
+    val_seeds = validation_seeds(cfg.val_episodes)
 
     curve: list[dict] = []
     val_returns: list[float] = []
-    episode, ep_ret = 0, 0.0
+    episode, ep_ret, updates = 0, 0.0, 0
     loss_q_val = loss_pi_val = float("nan")
 
-    obs, info = env.reset(seed=cfg.seed * 1000 + episode)
+    obs, info = env.reset(seed=train_seed(cfg.seed, episode))
     for t in range(cfg.total_steps):
         # 1. act: random before learning_starts, then a = clip(mu(s) + eps, -1, 1)
-        t0 = time.perf_counter()
         if t < cfg.learning_starts:
             a = rng.uniform(-1.0, 1.0, size=1).astype(np.float32)
         else:
-            if cfg.noise_sigma_final is not None:  # linear sigma schedule
-                frac = (t - cfg.learning_starts) / max(1, cfg.total_steps - cfg.learning_starts)
-                noise.sigma = cfg.noise_sigma + (cfg.noise_sigma_final - cfg.noise_sigma) * frac
+            noise.sigma = noise_sigma(cfg, t)
             with torch.no_grad():
                 a = explore(actor(torch.from_numpy(obs)).numpy()[0], noise())
-        t1 = time.perf_counter()
         # 2. step the environment
         obs2, r, terminated, truncated, info = env.step(a)
-        t2 = time.perf_counter()
         # 3. store (s, a, r, s', d); d = terminated only: truncation still bootstraps
         buf.add(obs, a, r, obs2, terminated)
-        t3 = time.perf_counter()
-        timing["act"] += t1 - t0
-        timing["env"] += t2 - t1
-        timing["buffer"] += t3 - t2
         obs, ep_ret = obs2, ep_ret + r
 
         if terminated or truncated:
@@ -371,22 +332,14 @@ def _train(cfg: TrainConfig, env_cfg: PatrolConfig, out_dir, bar) -> TrainResult
             episode += 1
             ep_ret = 0.0
             noise.reset()
-            t0 = time.perf_counter()
-            obs, info = env.reset(seed=cfg.seed * 1000 + episode)
-            timing["env"] += time.perf_counter() - t0
+            obs, info = env.reset(seed=train_seed(cfg.seed, episode))
 
         # 4. learn: update_every steps, updates_per_round gradient updates
         if t >= cfg.learning_starts and (t + 1) % cfg.update_every == 0:
-            progress_frac = (t - cfg.learning_starts) / max(1, cfg.total_steps - cfg.learning_starts)
-            lr_factor = 1.0 - (1.0 - cfg.lr_final_fraction) * progress_frac
-            for g in opt_q.param_groups:
-                g["lr"] = cfg.lr_critic * lr_factor
-            for g in opt_pi.param_groups:
-                g["lr"] = cfg.lr_actor * lr_factor
+            _set_lr(opt_q, cfg.lr_critic * lr_factor(cfg, t))
+            _set_lr(opt_pi, cfg.lr_actor * lr_factor(cfg, t))
             for _ in range(cfg.updates_per_round):
-                t0 = time.perf_counter()
                 batch = buf.sample(cfg.batch_size, rng)
-                t1 = time.perf_counter()
                 # critic: min mean (Q(s,a) - backup)^2
                 loss_q, q_info = critic_loss(critic, targ.actor, targ.critic, batch,
                                              gamma=cfg.gamma, reward_scale=cfg.reward_scale)
@@ -401,20 +354,14 @@ def _train(cfg: TrainConfig, env_cfg: PatrolConfig, out_dir, bar) -> TrainResult
                 opt_pi.step()
                 # targets: theta_targ <- polyak theta_targ + (1 - polyak) theta
                 soft_update(targ, ac, cfg.polyak)
-                t2 = time.perf_counter()
-                timing["buffer"] += t1 - t0
-                timing["update"] += t2 - t1
-                timing["updates"] += 1
+                updates += 1
                 loss_q_val, loss_pi_val = float(loss_q.detach()), float(loss_pi.detach())
 
         # 5. validate without noise, every eval_every steps and at the end
         last = t + 1 == cfg.total_steps
         if cfg.val_episodes and ((cfg.eval_every and (t + 1) % cfg.eval_every == 0) or last):
-            t0 = time.perf_counter()
-            val = validate(val_env, actor, val_seeds)
-            timing["eval"] += time.perf_counter() - t0
-            val_returns.append(val)
-            curve.append(dict(step=t + 1, episode=episode, kind="val", ret=val,
+            val_returns.append(validate(val_env, actor, val_seeds))
+            curve.append(dict(step=t + 1, episode=episode, kind="val", ret=val_returns[-1],
                               loss_q=loss_q_val, loss_pi=loss_pi_val))
             if out_dir is not None:  # an interrupted run keeps its last good checkpoint
                 _write_run(Path(out_dir), ac, targ, cfg, env_cfg, t + 1, curve)
@@ -426,16 +373,29 @@ def _train(cfg: TrainConfig, env_cfg: PatrolConfig, out_dir, bar) -> TrainResult
                                 refresh=False)
     if bar is not None:
         bar.close()
-    timing["env_steps"] = cfg.total_steps
 
     ckpt = None
     if out_dir is not None:
         ckpt = _write_run(Path(out_dir), ac, targ, cfg, env_cfg, cfg.total_steps, curve)
-    timing["total"] = time.perf_counter() - t_start
     if cfg.deploy == "target":
         ac.load_state_dict(targ.state_dict())
-    return TrainResult(ac=ac, curve=curve, timing=timing, checkpoint=ckpt,
-                       val_returns=val_returns)
+    return TrainResult(ac=ac, curve=curve, checkpoint=ckpt, val_returns=val_returns,
+                       timing=dict(env_steps=cfg.total_steps, updates=updates))
+
+
+def _optimizers(cfg: TrainConfig, ac: ActorCritic):
+    """Adam for the critic (with a shared encoder: the critic's loss trains it) and for the
+    actor's own layers."""
+    actor = ac.actor
+    actor_params = (list(actor.trunk.parameters()) + list(actor.head.parameters())
+                    if cfg.shared_encoder else list(actor.parameters()))
+    return (torch.optim.Adam(ac.critic.parameters(), lr=cfg.lr_critic),
+            torch.optim.Adam(actor_params, lr=cfg.lr_actor))
+
+
+def _set_lr(opt: torch.optim.Optimizer, lr: float) -> None:
+    for g in opt.param_groups:
+        g["lr"] = lr
 
 
 def _write_run(out: Path, ac, targ, cfg, env_cfg, step: int, curve) -> Path:

@@ -24,14 +24,27 @@ def _patrolbook_imports(name: str) -> set[str]:
     return found
 
 
-def test_training_modules_cover_what_train_imports():
-    seen, todo = set(), ["train"]
+def _imported_from(root: str) -> set[str]:
+    seen, todo = set(), [root]
     while todo:
         name = todo.pop()
         if name not in seen:
             seen.add(name)
             todo += sorted(_patrolbook_imports(name) - seen)
+    return seen
+
+
+def test_training_modules_cover_what_train_imports():
+    seen = _imported_from("train")
     assert seen <= set(runs.TRAINING_MODULES), seen - set(runs.TRAINING_MODULES)
+
+
+def test_reference_cache_key_covers_what_the_references_import():
+    from patrolbook import references
+    seen = _imported_from("references") - {"evaluate", "storage", "train", "nets", "ddpg"}
+    # evaluate is imported for normalized_score only, storage for writing the cache;
+    # train, nets and ddpg come in through evaluate and never run in a reference
+    assert seen <= set(references.CODE_MODULES), seen - set(references.CODE_MODULES)
 
 
 def test_key_depends_on_configs():

@@ -24,12 +24,16 @@ from patrolbook.train import VAL_SEED0, TrainConfig, make_noise, train
 ENV = PatrolConfig(horizon=25, frame_size=32)
 CFG = TrainConfig(seed=2, total_steps=100, learning_starts=30, batch_size=8, c1=4, c2=4,
                   hidden=8, buffer_capacity=60, gamma=0.9, eval_every=40, val_episodes=2,
+                  update_every=3, updates_per_round=2,
                   lr_actor=2e-3, lr_critic=4e-3, lr_final_fraction=0.25,
                   noise_sigma=0.4, noise_sigma_final=0.1)
 EVAL_SEED0 = 100_000
+VAL_STEPS = [40, 80, 100]  # every eval_every steps and at the end
 # the loop's collaborators as the library defines them (wrapped afresh for every run)
 REAL = dict(ReplayBuffer=train_mod.ReplayBuffer, make_noise=train_mod.make_noise,
-            explore=train_mod.explore, critic_loss=train_mod.critic_loss, Adam=torch.optim.Adam)
+            explore=train_mod.explore, critic_loss=train_mod.critic_loss,
+            actor_loss=train_mod.actor_loss, save_checkpoint=train_mod.save_checkpoint,
+            Adam=torch.optim.Adam)
 
 
 class Recorder(gym.Wrapper):
@@ -50,10 +54,10 @@ class Recorder(gym.Wrapper):
         return out
 
 
-def _record_run(monkeypatch, cfg: TrainConfig, progress: bool = False):
+def _record_run(monkeypatch, cfg: TrainConfig, progress: bool = False, out_dir=None):
     """Train `cfg` on ENV with every collaborator of the loop wrapped; return what they saw."""
     seen = types.SimpleNamespace(envs=[], added=[], explored=[], sigmas=[], lrs=[],
-                                 backups=[], buffers=[], flags=set())
+                                 backups=[], buffers=[], flags=set(), losses=[], saved=[])
     real_make = gym.make
 
     def make(*args, **kwargs):
@@ -98,21 +102,37 @@ def _record_run(monkeypatch, cfg: TrainConfig, progress: bool = False):
 
     real_critic_loss = REAL["critic_loss"]
 
-    def critic_loss(*args, **kwargs):
-        loss, info = real_critic_loss(*args, **kwargs)
-        batch = args[3]
+    def critic_loss(critic, actor_targ, critic_targ, batch, **kwargs):
+        loss, info = real_critic_loss(critic, actor_targ, critic_targ, batch, **kwargs)
         seen.flags.add((torch.are_deterministic_algorithms_enabled(), torch.get_num_threads()))
-        seen.backups.append((batch, info["backup"].reshape(-1).clone()))
+        with torch.no_grad():  # the backup of the configured gamma and scale, by hand
+            q_next = critic_targ(batch.next_obs, actor_targ(batch.next_obs)).reshape(-1)
+        want = cfg.reward_scale * batch.reward + cfg.gamma * (1 - batch.terminated) * q_next
+        seen.backups.append((batch, info["backup"].reshape(-1).clone(), want))
+        seen.losses.append(("q", len(seen.envs[0].actions), float(loss)))
         return loss, info
     monkeypatch.setattr(train_mod, "critic_loss", critic_loss)
 
+    def actor_loss(*args, **kwargs):
+        loss, info = REAL["actor_loss"](*args, **kwargs)
+        seen.losses.append(("pi", len(seen.envs[0].actions), float(loss)))
+        return loss, info
+    monkeypatch.setattr(train_mod, "actor_loss", actor_loss)
+
+    def save_checkpoint(path, ac, c, env_c, step, target=None):
+        seen.saved.append(dict(step=step, ac=ac, target=target, cfg=c, env_cfg=env_c,
+                               curve=path.with_name("curve.csv").read_text()))
+        return REAL["save_checkpoint"](path, ac, c, env_c, step=step, target=target)
+    monkeypatch.setattr(train_mod, "save_checkpoint", save_checkpoint)
+
     class Adam(REAL["Adam"]):
         def step(self, closure=None):
-            seen.lrs.append((id(self), self.param_groups[0]["lr"]))
+            t = len(seen.envs[0].actions) - 1  # the step after which the update runs
+            seen.lrs.append((id(self), self.param_groups[0]["lr"], t))
             return super().step(closure)
     monkeypatch.setattr(train_mod.torch.optim, "Adam", Adam)
 
-    seen.result = train(cfg, env_cfg=ENV, progress=progress)
+    seen.result = train(cfg, env_cfg=ENV, progress=progress, out_dir=out_dir)
     return seen
 
 
@@ -124,6 +144,16 @@ def check_training_episodes_use_seed_times_1000_plus_k(run):
     assert train_env.seeds == [CFG.seed * 1000 + k for k in range(n_episodes + 1)]
     assert max(train_env.seeds) < 90_000                 # below tuning, validation, evaluation
     assert len(train_env.actions) == CFG.total_steps
+
+
+def check_checkpoints_are_written_at_each_validation_and_at_the_end(run):
+    assert [c["step"] for c in run.saved] == VAL_STEPS + [CFG.total_steps]
+    for c in run.saved:
+        assert c["ac"] is run.result.ac and c["target"] is not None and c["target"] is not c["ac"]
+        assert c["cfg"] == CFG and c["env_cfg"] == ENV
+        rows = c["curve"].splitlines()[1:]          # the curve is written first, up to this step
+        assert len(rows) == sum(1 for r in run.result.curve if r["step"] <= c["step"])
+    assert train_mod.load_checkpoint(run.out)[3] == CFG.total_steps
 
 
 def check_validation_uses_its_own_seeds_never_evaluation_ones(run):
@@ -152,7 +182,8 @@ def check_truncated_transitions_still_bootstrap(run):
     last_frames = {run.added[k * ENV.horizon - 1][3].tobytes()
                    for k in range(1, CFG.total_steps // ENV.horizon + 1)}
     n_checked = 0
-    for batch, backup in run.backups:
+    for batch, backup, want in run.backups:
+        torch.testing.assert_close(backup, want)          # gamma, reward scale, targets
         assert torch.equal(batch.terminated, torch.zeros_like(batch.terminated))
         scaled = CFG.reward_scale * batch.reward
         for i in range(len(backup)):
@@ -160,7 +191,7 @@ def check_truncated_transitions_still_bootstrap(run):
                 n_checked += 1
                 assert abs(float(backup[i] - scaled[i])) > 1e-6
     assert n_checked > 0, "no truncated transition was ever sampled"
-    gaps = torch.cat([(b - CFG.reward_scale * bt.reward).abs() for bt, b in run.backups])
+    gaps = torch.cat([(b - CFG.reward_scale * bt.reward).abs() for bt, b, _ in run.backups])
     assert float(gaps.min()) > 0                          # every backup bootstraps
 
 
@@ -196,22 +227,29 @@ def check_sigma_decays_linearly_from_learning_starts_to_the_last_step(run):
     assert slope * CFG.total_steps + intercept == pytest.approx(CFG.noise_sigma_final)
 
 
+def update_steps(cfg: TrainConfig) -> list[int]:
+    """The steps t after which gradient updates run, one entry per update: every
+    update_every-th step from learning_starts on, updates_per_round times."""
+    return [t for t in range(cfg.learning_starts, cfg.total_steps)
+            if (t + 1) % cfg.update_every == 0 for _ in range(cfg.updates_per_round)]
+
+
 def check_learning_rates_decay_linearly_to_the_final_fraction(run):
     by_opt = {}
-    for key, lr in run.lrs:
-        by_opt.setdefault(key, []).append(lr)
+    for key, lr, t in run.lrs:
+        by_opt.setdefault(key, []).append((t, lr))
     assert len(by_opt) == 2
-    n_updates = (CFG.total_steps - CFG.learning_starts) * CFG.updates_per_round
-    t = np.arange(CFG.learning_starts, CFG.total_steps)
-    starts = sorted(v[0] for v in by_opt.values())
-    assert starts == pytest.approx(sorted([CFG.lr_actor, CFG.lr_critic]))
-    for lrs in by_opt.values():
-        lrs = np.array(lrs)
-        assert len(lrs) == n_updates
+    bases = []
+    for pairs in by_opt.values():
+        t, lrs = np.array(pairs).T
+        assert list(t) == update_steps(CFG)   # when the loop updates, and how often
         slope, intercept, resid = _line_through(t, lrs)
-        assert resid < 1e-12
-        assert (slope * CFG.total_steps + intercept) / lrs[0] == pytest.approx(
-            CFG.lr_final_fraction)
+        assert resid < 1e-12                  # linear in the step
+        base = slope * CFG.learning_starts + intercept
+        bases.append(base)                    # the configured rate at learning_starts ...
+        assert (slope * CFG.total_steps + intercept) / base == pytest.approx(
+            CFG.lr_final_fraction)            # ... times lr_final_fraction at the end
+    assert sorted(bases) == pytest.approx(sorted([CFG.lr_actor, CFG.lr_critic]))
 
 
 def test_constant_schedules_by_default_and_separate_encoders_train(monkeypatch, capsys):
@@ -225,7 +263,7 @@ def test_constant_schedules_by_default_and_separate_encoders_train(monkeypatch, 
     after = seen.result.ac.actor.encoder.state_dict()
     assert all(not torch.equal(after[k], init[k]) for k in init)   # the actor's own encoder
     assert set(seen.sigmas) == {cfg.noise_sigma}
-    assert {lr for _, lr in seen.lrs} == {cfg.lr_actor, cfg.lr_critic}
+    assert {lr for _, lr, _ in seen.lrs} == {cfg.lr_actor, cfg.lr_critic}
     assert seen.envs[1].seeds == []                      # val_episodes = 0: never validates
 
 
@@ -233,6 +271,7 @@ def check_episode_returns_and_validation_returns_are_the_sums_of_rewards(run):
     r = np.array(run.envs[0].rewards).reshape(-1, ENV.horizon)   # four whole episodes
     train_rows = [row for row in run.result.curve if row["kind"] == "train"]
     assert [row["step"] for row in train_rows] == [ENV.horizon * (k + 1) for k in range(len(r))]
+    assert [row["episode"] for row in train_rows] == list(range(len(r)))
     np.testing.assert_allclose([row["ret"] for row in train_rows], r.sum(axis=1), rtol=1e-12)
     v = np.array(run.envs[1].rewards).reshape(-1, CFG.val_episodes, ENV.horizon).sum(axis=2)
     np.testing.assert_allclose(run.result.val_returns, v.mean(axis=1), rtol=1e-12)
@@ -241,6 +280,17 @@ def check_episode_returns_and_validation_returns_are_the_sums_of_rewards(run):
     assert np.isnan(first["loss_q"]) and np.isnan(first["loss_pi"])
     val_rows = [row for row in run.result.curve if row["kind"] == "val"]
     assert [row["ret"] for row in val_rows] == run.result.val_returns
+    assert [row["step"] for row in val_rows] == VAL_STEPS
+    # a validation row carries the number of training episodes finished by then, and the
+    # losses of the last update before it
+    assert [row["episode"] for row in val_rows] == [s // ENV.horizon for s in VAL_STEPS]
+    # (a training row is written before that step's updates, a validation row after them)
+    for row in val_rows + train_rows[1:]:
+        assert set(row) == {"step", "episode", "kind", "ret", "loss_q", "loss_pi"}
+        for kind in ("q", "pi"):
+            last = [v for k, n, v in run.losses
+                    if k == kind and (n <= row["step"] if row["kind"] == "val" else n < row["step"])]
+            assert row[f"loss_{kind}"] == last[-1]
 
 
 def check_actions_buffer_and_torch_settings_as_configured(run):
@@ -250,10 +300,8 @@ def check_actions_buffer_and_torch_settings_as_configured(run):
     assert buf.obs.shape[1:] == (ENV.frame_size, ENV.frame_size, 3)
     assert run.flags == {(True, CFG.threads)}            # every update: deterministic, 1 thread
     t = run.result.timing
-    assert set(t) == {"total", "env", "act", "buffer", "update", "eval", "env_steps", "updates"}
-    assert t["env_steps"] == CFG.total_steps and t["updates"] == CFG.total_steps - CFG.learning_starts
-    parts = [t[k] for k in ("env", "act", "buffer", "update", "eval")]
-    assert all(p > 0 for p in parts) and sum(parts) <= t["total"]   # disjoint parts of the run
+    assert set(t) == {"total", "env_steps", "updates"} and t["total"] > 0
+    assert t["env_steps"] == CFG.total_steps and t["updates"] == len(update_steps(CFG))
 
 
 def test_make_noise_builds_the_configured_process_on_the_given_generator():
@@ -268,13 +316,15 @@ def test_make_noise_builds_the_configured_process_on_the_given_generator():
     np.testing.assert_array_equal([g() for _ in range(5)], [ref() for _ in range(5)])
 
 
-def test_the_loop_keeps_its_rules():
+def test_the_loop_keeps_its_rules(tmp_path):
     """One short run, every rule checked on it. A single test (not one per rule sharing a
     fixture) so that each rule's check runs wherever the training call runs: a mutation
     tool that picks the tests covering the loop then runs all of them."""
     with pytest.MonkeyPatch.context() as mp:
-        run = _record_run(mp, CFG)
+        run = _record_run(mp, CFG, out_dir=tmp_path / "run")
+    run.out = tmp_path / "run"
     for check in (check_training_episodes_use_seed_times_1000_plus_k,
+                  check_checkpoints_are_written_at_each_validation_and_at_the_end,
                   check_validation_uses_its_own_seeds_never_evaluation_ones,
                   check_horizon_truncation_is_stored_as_non_terminal,
                   check_truncated_transitions_still_bootstrap,

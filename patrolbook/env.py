@@ -18,13 +18,11 @@ from collections.abc import Mapping
 import gymnasium as gym
 import numpy as np
 
+from . import ENV_ID, ENV_ID_V1  # noqa: F401  (defined with the registration)
 from .camera import Camera, render_overview
 from .config import FieldTypeError, PatrolConfig
 from .reward import entropy, oracle_speed, reward
 from .world import World
-
-ENV_ID = "patrolbook/PatrolAisle-v0"
-
 
 def action_to_speed(a, cfg: PatrolConfig):
     """Linear map [-1, 1] -> [v_min, v_max] m/s."""
@@ -159,9 +157,6 @@ class PatrolAisleEnv(gym.Env):
 
 
 # --- the physical patrol: bounded acceleration -------------------------------------------
-ENV_ID_V1 = "patrolbook/PatrolAisle-v1"
-
-
 def accelerate(v: float, v_cmd: float, cfg: PatrolConfig) -> float:
     """The speed after one frame: v' = v + clip(v_cmd - v, -a_max/fps, +a_max/fps), m/s."""
     dv = cfg.a_max / cfg.fps

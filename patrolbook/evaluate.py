@@ -23,7 +23,7 @@ from patrolbook.baselines import (best_constant_speed, constant_policy, make_env
                                   oracle_policy, random_policy, rollout)
 from patrolbook.config import PatrolConfig
 from patrolbook.seeds import EVAL_SEED0, TUNING_SEEDS, check_eval_seeds, eval_seeds
-from patrolbook.storage import atomic_write_text
+from patrolbook.storage import atomic_write_text, source_digest
 from patrolbook.train import actor_policy
 
 __all__ = ["EVAL_SEED0", "eval_seeds", "check_eval_seeds", "normalized_score",
@@ -55,8 +55,14 @@ def baselines_for(cfg: PatrolConfig, seeds, cache: str | os.PathLike | None = No
     return value
 
 
-def _cache_key(cfg: PatrolConfig, seeds) -> dict:
-    return {"env_config": json.loads(json.dumps(cfg.to_dict())), "seeds": list(seeds),
+BASELINE_MODULES = ("baselines", "camera", "config", "env", "reward", "seeds", "world")
+"""The modules whose source determines the baselines (the cache key hashes them)."""
+
+
+def cache_key(cfg: PatrolConfig, seeds) -> dict:
+    """What the baselines of `cfg` on `seeds` depend on: code, config, seeds, tuning seeds."""
+    return {"code": source_digest(BASELINE_MODULES),
+            "env_config": json.loads(json.dumps(cfg.to_dict())), "seeds": list(seeds),
             "tuning_seeds": list(TUNING_SEEDS)}
 
 
@@ -87,12 +93,12 @@ def _read_entries(cache: Path, report: bool = True) -> list[dict]:
 
 def read_baselines(cache: str | os.PathLike, cfg: PatrolConfig, seeds) -> dict | None:
     """The cached baselines of `cfg` on `seeds`, or None."""
-    key = _cache_key(cfg, seeds)
+    key = cache_key(cfg, seeds)
     return next((e["value"] for e in _read_entries(Path(cache)) if e["key"] == key), None)
 
 
 def write_baselines(cache: str | os.PathLike, cfg: PatrolConfig, seeds, value: dict) -> None:
-    key = _cache_key(cfg, seeds)
+    key = cache_key(cfg, seeds)
     entries = [e for e in _read_entries(Path(cache), report=False) if e["key"] != key]
     atomic_write_text(Path(cache), json.dumps(entries + [{"key": key, "value": value}], indent=1))
 

@@ -21,7 +21,6 @@ config; every finished seed is written at once (atomically), so an interrupted r
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 from pathlib import Path
@@ -37,13 +36,12 @@ from .evaluate import normalized_score
 from .planner import DS, LEVELS_PER_STEP, optimal_plan, window_entropies
 from .reward import gray, oracle_speed
 from .seeds import EVAL_SEED0, TUNING_SEEDS, check_tuning_seeds
-from .storage import atomic_write_text
+from .storage import atomic_write_text, source_digest
 
 POLICIES = ("optimum", "causal", "greedy", "const", "random")
 CODE_MODULES = ("baselines", "camera", "config", "env", "planner", "references", "reward",
                 "seeds", "world")
 """The modules whose source determines the references (the cache key hashes them)."""
-_PACKAGE = Path(__file__).resolve().parent
 
 CAUSAL_BAND = 16
 """Leading columns whose continuation the causal reference assumes, pixels (1 m)."""
@@ -109,10 +107,7 @@ def tune_cap(cfg: PatrolConfig, seeds=TUNING_SEEDS,
 
 def cache_key(cfg: PatrolConfig) -> dict:
     """What the references depend on: code, config, DP grid, causal prior, tuning seeds."""
-    h = hashlib.sha256()
-    for name in CODE_MODULES:
-        h.update(name.encode() + b"\0" + (_PACKAGE / f"{name}.py").read_bytes() + b"\0")
-    return {"code": h.hexdigest()[:16], "env_config": json.loads(json.dumps(cfg.to_dict())),
+    return {"code": source_digest(CODE_MODULES), "env_config": json.loads(json.dumps(cfg.to_dict())),
             "grid": [DS, LEVELS_PER_STEP], "causal_band": CAUSAL_BAND,
             "tuning_seeds": list(TUNING_SEEDS)}
 

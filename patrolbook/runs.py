@@ -33,7 +33,7 @@ import torch
 
 from .config import PatrolConfig
 from .nets import ActorCritic
-from .storage import atomic_write_text, file_digest, remove_stale
+from .storage import atomic_write_text, file_digest, remove_stale, source_digest
 from .train import RUN_FILES, TrainConfig, load_checkpoint, train
 
 PACKAGE_DIR = Path(__file__).resolve().parent
@@ -49,9 +49,7 @@ def cache_dir() -> Path:
 
 
 def run_key(cfg: TrainConfig, env_cfg: PatrolConfig) -> str:
-    h = hashlib.sha256()
-    for name in TRAINING_MODULES:
-        h.update(name.encode() + b"\0" + (PACKAGE_DIR / f"{name}.py").read_bytes() + b"\0")
+    h = hashlib.sha256(source_digest(TRAINING_MODULES).encode())
     h.update(json.dumps([cfg.to_dict(), env_cfg.to_dict()], sort_keys=True).encode())
     # the thread count that shapes the weights is cfg.threads, already in the config
     h.update(f"{torch.__version__} {torch.backends.cpu.get_cpu_capability()}".encode())

@@ -47,6 +47,16 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
 
 
+def source_digest(modules) -> str:
+    """A 16-hex-digit digest of the source of the named patrolbook modules: a cache keyed
+    by it misses whenever the code that computed its values changes."""
+    package = Path(__file__).resolve().parent
+    h = hashlib.sha256()
+    for name in modules:
+        h.update(name.encode() + b"\0" + (package / f"{name}.py").read_bytes() + b"\0")
+    return h.hexdigest()[:16]
+
+
 def file_digest(path: str | os.PathLike) -> str:
     """SHA-256 of the file's bytes, hex."""
     with open(path, "rb") as f:

@@ -15,8 +15,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from patrolbook.baselines import TUNING_SEEDS
 from patrolbook.config import PatrolConfig
+from patrolbook.evaluate import cache_key
 from patrolbook.train import TrainConfig, build_actor_critic, load_checkpoint, save_checkpoint
 
 NETS = ["--set", "c1=4", "--set", "c2=4", "--set", "hidden=8", "--set", "batch_size=8"]
@@ -105,8 +105,7 @@ def tiny_checkpoint(d: Path, step: int | None = None, nan: bool = False) -> Path
 
 
 def fake_baselines(path: Path, env_cfg: PatrolConfig) -> Path:
-    key = {"env_config": json.loads(json.dumps(env_cfg.to_dict())), "seeds": [100_000],
-           "tuning_seeds": list(TUNING_SEEDS)}
+    key = cache_key(env_cfg, [100_000])
     value = {"oracle": -0.1, "const": -4.0, "const_speed": 0.45, "random": -9.0}
     path.write_text(json.dumps([{"key": key, "value": value}]))
     return path

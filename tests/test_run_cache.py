@@ -143,3 +143,14 @@ def test_an_invalid_baselines_cache_is_reported_and_rebuilt(tmp_path, capsys, ba
     assert [e["value"] for e in entries] == [baselines]
     assert baselines_for(TINY_ENV, SEEDS, cache=path) == baselines
     assert capsys.readouterr().err == ""
+
+
+def test_the_baselines_cache_misses_when_their_code_changes(tmp_path, monkeypatch, baselines):
+    from patrolbook import evaluate
+    path = tmp_path / "baselines.json"
+    evaluate.write_baselines(path, TINY_ENV, SEEDS, baselines)
+    assert evaluate.read_baselines(path, TINY_ENV, SEEDS) == baselines
+    real = evaluate.source_digest
+    assert real(evaluate.BASELINE_MODULES) == evaluate.cache_key(TINY_ENV, SEEDS)["code"]
+    monkeypatch.setattr(evaluate, "source_digest", lambda names: "edited" + real(names)[6:])
+    assert evaluate.read_baselines(path, TINY_ENV, SEEDS) is None

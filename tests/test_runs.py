@@ -39,6 +39,12 @@ def test_training_modules_cover_what_train_imports():
     assert seen <= set(runs.TRAINING_MODULES), seen - set(runs.TRAINING_MODULES)
 
 
+def test_baselines_cache_key_covers_what_the_baselines_import():
+    from patrolbook import evaluate
+    seen = _imported_from("baselines")
+    assert seen <= set(evaluate.BASELINE_MODULES), seen - set(evaluate.BASELINE_MODULES)
+
+
 def test_reference_cache_key_covers_what_the_references_import():
     from patrolbook import references
     seen = _imported_from("references") - {"evaluate", "storage", "train", "nets", "ddpg"}

@@ -168,10 +168,9 @@ def test_cli_evaluate_prints_one_json_object(tiny_runs, tmp_path, capsys):
     import json
 
     from patrolbook.__main__ import main
-    from patrolbook.baselines import TUNING_SEEDS
+    from patrolbook.evaluate import cache_key
     _, out, _, _ = tiny_runs
-    key = {"env_config": json.loads(json.dumps(PatrolConfig().to_dict())), "seeds": [100_000],
-           "tuning_seeds": list(TUNING_SEEDS)}
+    key = cache_key(PatrolConfig(), [100_000])
     value = {"oracle": -0.1, "const": -4.0, "const_speed": 0.45, "random": -9.0}
     cache = tmp_path / "baselines.json"
     cache.write_text(json.dumps([{"key": key, "value": value}]))

@@ -57,7 +57,8 @@ class Recorder(gym.Wrapper):
 def _record_run(monkeypatch, cfg: TrainConfig, progress: bool = False, out_dir=None):
     """Train `cfg` on ENV with every collaborator of the loop wrapped; return what they saw."""
     seen = types.SimpleNamespace(envs=[], added=[], explored=[], sigmas=[], lrs=[],
-                                 backups=[], buffers=[], flags=set(), losses=[], saved=[])
+                                 backups=[], buffers=[], flags=set(), losses=[], saved=[],
+                                 actor_args=[], features=None)
     real_make = gym.make
 
     def make(*args, **kwargs):
@@ -104,6 +105,7 @@ def _record_run(monkeypatch, cfg: TrainConfig, progress: bool = False, out_dir=N
 
     def critic_loss(critic, actor_targ, critic_targ, batch, **kwargs):
         loss, info = real_critic_loss(critic, actor_targ, critic_targ, batch, **kwargs)
+        seen.features = info["features"]
         seen.flags.add((torch.are_deterministic_algorithms_enabled(), torch.get_num_threads()))
         with torch.no_grad():  # the backup of the configured gamma and scale, by hand
             q_next = critic_targ(batch.next_obs, actor_targ(batch.next_obs)).reshape(-1)
@@ -113,8 +115,10 @@ def _record_run(monkeypatch, cfg: TrainConfig, progress: bool = False, out_dir=N
         return loss, info
     monkeypatch.setattr(train_mod, "critic_loss", critic_loss)
 
-    def actor_loss(*args, **kwargs):
-        loss, info = REAL["actor_loss"](*args, **kwargs)
+    def actor_loss(actor, critic, obs, pre_tanh_penalty=0.0, critic_features=None):
+        # the actor's update reads the critic's features of s from before the critic's step
+        seen.actor_args.append((pre_tanh_penalty, critic_features is seen.features))
+        loss, info = REAL["actor_loss"](actor, critic, obs, pre_tanh_penalty, critic_features)
         seen.losses.append(("pi", len(seen.envs[0].actions), float(loss)))
         return loss, info
     monkeypatch.setattr(train_mod, "actor_loss", actor_loss)
@@ -154,6 +158,11 @@ def check_checkpoints_are_written_at_each_validation_and_at_the_end(run):
         rows = c["curve"].splitlines()[1:]          # the curve is written first, up to this step
         assert len(rows) == sum(1 for r in run.result.curve if r["step"] <= c["step"])
     assert train_mod.load_checkpoint(run.out)[3] == CFG.total_steps
+    assert run.result.checkpoint == run.out / "checkpoint.pt"
+    # deploy = "target": the returned networks are the Polyak average
+    target = run.saved[-1]["target"].state_dict()
+    assert CFG.deploy == "target" and all(
+        torch.equal(v, target[k]) for k, v in run.result.ac.state_dict().items())
 
 
 def check_validation_uses_its_own_seeds_never_evaluation_ones(run):
@@ -252,6 +261,40 @@ def check_learning_rates_decay_linearly_to_the_final_fraction(run):
     assert sorted(bases) == pytest.approx(sorted([CFG.lr_actor, CFG.lr_critic]))
 
 
+class Bar:
+    """Stands in for the tqdm bar: counts the steps and keeps every postfix it is given."""
+
+    def __init__(self):
+        self.n, self.postfixes, self.closed = 0, [], False
+
+    def update(self, k):
+        self.n += k
+
+    def set_postfix(self, refresh=True, **values):
+        self.postfixes.append((self.n, values))
+
+    def close(self):
+        self.closed = True
+
+
+def test_progress_bar_counts_every_step_and_shows_the_latest_rows(monkeypatch):
+    cfg = TrainConfig(seed=3, total_steps=250, learning_starts=230, batch_size=4, c1=4, c2=4,
+                      hidden=8, buffer_capacity=300, eval_every=100, val_episodes=1)
+    bar = Bar()
+    monkeypatch.setattr(train_mod, "_progress", lambda total, enabled: bar if enabled else None)
+    seen = _record_run(monkeypatch, cfg, progress=True)
+    assert bar.n == cfg.total_steps and bar.closed
+    assert [n for n, _ in bar.postfixes] == [100, 200, 250]   # every 100 steps and at the end
+    fmt = lambda row: "-" if row is None else f"{row['ret']:.3f}"
+    for n, values in bar.postfixes:
+        rows = [r for r in seen.result.curve if r["step"] <= n]
+        last = {k: next((r for r in reversed(rows) if r["kind"] == k), None) for k in ("train", "val")}
+        losses = {k: [v for kk, m, v in seen.losses if kk == k and m <= n] for k in ("q", "pi")}
+        want = {k: f"{losses[k][-1]:.3g}" if losses[k] else "nan" for k in ("q", "pi")}
+        assert values == dict(ret=fmt(last["train"]), val=fmt(last["val"]),
+                              loss_q=want["q"], loss_pi=want["pi"])
+
+
 def test_constant_schedules_by_default_and_separate_encoders_train(monkeypatch, capsys):
     cfg = TrainConfig(seed=1, total_steps=40, learning_starts=20, batch_size=4, c1=4, c2=4,
                       hidden=8, buffer_capacity=50, eval_every=0, val_episodes=0,
@@ -265,6 +308,7 @@ def test_constant_schedules_by_default_and_separate_encoders_train(monkeypatch, 
     assert set(seen.sigmas) == {cfg.noise_sigma}
     assert {lr for _, lr, _ in seen.lrs} == {cfg.lr_actor, cfg.lr_critic}
     assert seen.envs[1].seeds == []                      # val_episodes = 0: never validates
+    assert seen.result.checkpoint is None and seen.saved == []      # no out_dir: nothing written
 
 
 def check_episode_returns_and_validation_returns_are_the_sums_of_rewards(run):
@@ -302,6 +346,7 @@ def check_actions_buffer_and_torch_settings_as_configured(run):
     t = run.result.timing
     assert set(t) == {"total", "env_steps", "updates"} and t["total"] > 0
     assert t["env_steps"] == CFG.total_steps and t["updates"] == len(update_steps(CFG))
+    assert run.actor_args == [(CFG.pre_tanh_penalty, True)] * len(update_steps(CFG))
 
 
 def test_make_noise_builds_the_configured_process_on_the_given_generator():

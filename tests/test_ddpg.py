@@ -88,6 +88,16 @@ def test_critic_target_shape_and_value(gamma):
     assert not torch.isclose(wrong, loss_q)
 
 
+def test_critic_loss_refuses_a_critic_whose_q_is_flat():
+    """A (B,) q against the (B, 1) backup would broadcast to (B, B) silently: refused."""
+    ac = small_ac(shared=False)
+    targ = make_target(ac)
+    flat = ac.critic.q_from_features
+    ac.critic.q_from_features = lambda h, a: flat(h, a).reshape(-1)
+    with pytest.raises(AssertionError):
+        critic_loss(ac.critic, targ.actor, targ.critic, random_batch(B=8), gamma=0.0)
+
+
 def test_terminated_stops_bootstrap_truncation_does_not():
     ac = small_ac(shared=False)
     targ = make_target(ac)
@@ -324,6 +334,17 @@ def test_gaussian_noise_and_clipping():
     big = OUNoise(1, theta=0.15, sigma=5.0, rng=np.random.default_rng(0))
     acts = np.array([explore([0.0], big())[0] for _ in range(500)])
     assert acts.min() == -1.0 and acts.max() == 1.0
+
+
+def test_explore_adds_in_float32_whatever_the_operands_dtype():
+    """The noise comes from numpy in float64 and the actor's output is float32: both are
+    rounded to float32 before the sum, as the docstring says. Summing in float64 and rounding
+    once would differ in the last bit for these operands (found by search)."""
+    for mu, eps in ((np.float32(0.22965544), -0.21968020641103547),
+                    (0.3631789223498866, np.float32(-0.09489005))):
+        want = np.float32(mu) + np.float32(eps)
+        assert explore([mu], [eps])[0] == want
+        assert np.float32(np.float64(mu) + np.float64(eps)) != want   # the case is a real one
 
 
 # ------------------------------------------------------------------------ learning

@@ -122,10 +122,16 @@ def best_constant_speed(cfg: PatrolConfig | None = None, seeds=TUNING_SEEDS,
     defaults. Returns (best speed, grid, mean return at each grid speed).
     """
     cfg = cfg or PatrolConfig()
+    return speed_search(make_env(cfg, env_id), lambda v: constant_policy(v, cfg),
+                        speed_grid(cfg, step), seeds)
+
+
+def speed_search(env: gym.Env, policy_of: Callable[[float], Policy], grid: np.ndarray,
+                 seeds) -> tuple[float, np.ndarray, np.ndarray]:
+    """The speed v on `grid` whose `policy_of(v)` has the best mean return on the tuning
+    `seeds`: (best v, grid, mean return at each v)."""
     check_tuning_seeds(seeds)
-    env = make_env(cfg, env_id)
-    grid = speed_grid(cfg, step)
-    returns = np.array([mean_return(env, constant_policy(v, cfg), seeds) for v in grid])
+    returns = np.array([mean_return(env, policy_of(v), seeds) for v in grid])
     return float(grid[int(np.argmax(returns))]), grid, returns
 
 

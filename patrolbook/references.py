@@ -28,14 +28,14 @@ from pathlib import Path
 import numpy as np
 
 from .baselines import (SPEED_GRID_STEP, Policy, best_constant_speed,
-                        constant_policy, greedy_policy, make_env, mean_return, random_policy,
-                        rollout, speed_grid)
+                        constant_policy, greedy_policy, make_env, random_policy, rollout,
+                        speed_grid, speed_search)
 from .config import PatrolConfig
 from .env import ENV_ID_V1, speed_to_action
 from .evaluate import normalized_score
 from .planner import DS, LEVELS_PER_STEP, optimal_plan, window_entropies
 from .reward import gray, oracle_speed
-from .seeds import EVAL_SEED0, TUNING_SEEDS, check_tuning_seeds
+from .seeds import EVAL_SEED0, TUNING_SEEDS
 from .storage import atomic_write_text, source_digest
 
 POLICIES = ("optimum", "causal", "greedy", "const", "random")
@@ -98,11 +98,8 @@ def tune_cap(cfg: PatrolConfig, seeds=TUNING_SEEDS,
     """Grid search, as for the best constant speed, for the `v_cap` of `causal_policy`
     with the best mean return on `seeds` (tuning seeds: below 100,000) in PatrolAisle-v1.
     Returns (best cap, grid, mean return at each grid cap)."""
-    check_tuning_seeds(seeds)
-    env = make_env(cfg, ENV_ID_V1)
-    grid = speed_grid(cfg, step)
-    returns = np.array([mean_return(env, causal_policy(cfg, v), seeds) for v in grid])
-    return float(grid[int(np.argmax(returns))]), grid, returns
+    return speed_search(make_env(cfg, ENV_ID_V1), lambda v: causal_policy(cfg, v),
+                        speed_grid(cfg, step), seeds)
 
 
 def cache_key(cfg: PatrolConfig) -> dict:

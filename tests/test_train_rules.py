@@ -265,12 +265,13 @@ class Bar:
     """Stands in for the tqdm bar: counts the steps and keeps every postfix it is given."""
 
     def __init__(self):
-        self.n, self.postfixes, self.closed = 0, [], False
+        self.n, self.postfixes, self.refreshes, self.closed = 0, [], [], False
 
     def update(self, k):
         self.n += k
 
     def set_postfix(self, refresh=True, **values):
+        self.refreshes.append(refresh)
         self.postfixes.append((self.n, values))
 
     def close(self):
@@ -285,6 +286,8 @@ def test_progress_bar_counts_every_step_and_shows_the_latest_rows(monkeypatch):
     seen = _record_run(monkeypatch, cfg, progress=True)
     assert bar.n == cfg.total_steps and bar.closed
     assert [n for n, _ in bar.postfixes] == [100, 200, 250]   # every 100 steps and at the end
+    # a new postfix waits for the bar's own redraw (at most once a second): it never forces one
+    assert bar.refreshes == [False, False, False]
     fmt = lambda row: "-" if row is None else f"{row['ret']:.3f}"
     for n, values in bar.postfixes:
         rows = [r for r in seen.result.curve if r["step"] <= n]

@@ -68,9 +68,11 @@ class Camera:
         return np.flatnonzero((p[:, 0] > x0 - r) & (p[:, 0] < x0 + w + r)
                               & (p[:, 1] > y0 - r) & (p[:, 1] < y0 + w + r))
 
-    def _pixels(self, world: World, positions: np.ndarray) -> np.ndarray:
-        """Fixed-point pixel centres (col, row) for cv2, scaled by 2**SUBPIXEL_SHIFT."""
-        _, x0 = self.origin(world)
+    def _pixels(self, world: World, positions: np.ndarray, x0: float | None = None) -> np.ndarray:
+        """Fixed-point pixel centres (col, row) for cv2, scaled by 2**SUBPIXEL_SHIFT, in an
+        image whose column 0 starts at x0 along the aisle (default: the footprint's left edge)."""
+        if x0 is None:
+            _, x0 = self.origin(world)
         uv = (positions - (x0, self.y0)) * self.s - 0.5  # pixel centres sit at +0.5
         return np.round(uv * (1 << SUBPIXEL_SHIFT)).astype(np.int64)
 
@@ -103,9 +105,17 @@ class Camera:
             np.zeros((0, self.size, self.size), bool)
         return idx, masks
 
-    def _draw_people(self, img, world: World, p, idx, line) -> None:
+    def strip(self, world: World) -> np.ndarray:
+        """The camera's rows of the whole aisle with every person drawn as `frame` draws
+        them: RGB uint8 (frame_size, aisle columns, 3)."""
+        img = self.background[self.row0:self.row0 + self.size].copy()
+        p = world.people_positions()
+        self._draw_people(img, world, p, np.arange(len(p)), self._line, x0=0.0)
+        return img
+
+    def _draw_people(self, img, world: World, p, idx, line, x0: float | None = None) -> None:
         r = self.cfg.person_radius * self.s * (1 << SUBPIXEL_SHIFT)
-        uv = self._pixels(world, p[idx]) if len(idx) else ()
+        uv = self._pixels(world, p[idx], x0) if len(idx) else ()
         for i, (u, v) in zip(idx, uv):
             body, head = person_colours(world.kind[i], world.look[i])
             c = (int(u), int(v))

@@ -50,17 +50,7 @@ def render_strip(camera: Camera, world) -> np.ndarray:
     them: RGB uint8 (frame_size, aisle columns, 3). Its columns c0..c0+n-1 are the frame
     taken with the footprint's left column at c0, except within a few pixels of an edge
     that a person crosses (OpenCV clips anti-aliased shapes at the image border)."""
-    img = camera.background[camera.row0:camera.row0 + camera.size].copy()
-    p = world.people_positions()
-    # Camera._pixels with the footprint's left edge at x = 0
-    uv = np.round(((p - (0.0, camera.y0)) * camera.s - 0.5) * (1 << SUBPIXEL_SHIFT)).astype(np.int64)
-    r = camera.cfg.person_radius * camera.s * (1 << SUBPIXEL_SHIFT)
-    line = cv2.LINE_AA if camera.cfg.antialias else cv2.LINE_8
-    for i, (u, v) in enumerate(uv.tolist()):  # in index order, as the camera draws them
-        body, head = person_colours(world.kind[i], world.look[i])
-        cv2.circle(img, (u, v), int(round(r)), body, -1, line, SUBPIXEL_SHIFT)
-        cv2.circle(img, (u, v), int(round(r * HEAD_RATIO)), head, -1, line, SUBPIXEL_SHIFT)
-    return img
+    return camera.strip(world)
 
 
 def window_entropies(g: np.ndarray, width: int) -> np.ndarray:

@@ -116,13 +116,13 @@ def patrol_animation(path, rollout, overviews, steps, fps: int = 10, dpi: int = 
     speed trace of the agent (over the oracle's, in grey) up to the current step.
 
     ``overviews[i]`` is ``env.render()`` (the aisle from above) at step ``steps[i]`` of
-    ``rollout`` (which needs ``frames``). The layout (axes, labels, zones, the oracle's
-    curve) is drawn once with matplotlib; each GIF frame then pastes the two images into
-    their axes and draws the agent's trace with OpenCV, which is fast and deterministic.
+    ``rollout`` (which needs ``frames``). The layout (axes, labels, zones, legend) is drawn
+    once with matplotlib; each GIF frame then pastes the two images into their axes and
+    draws both speed traces up to its step with OpenCV, which is fast and deterministic.
     Returns the number of bytes written.
     """
     import cv2
-    import matplotlib.pyplot as plt
+    import matplotlib
     from PIL import Image
 
     steps = list(steps)
@@ -130,6 +130,30 @@ def patrol_animation(path, rollout, overviews, steps, fps: int = 10, dpi: int = 
         raise ValueError(f"{len(overviews)} overviews for {len(steps)} steps")
     if rollout.frames is None:
         raise ValueError("the rollout has no frames: record it with keep_frames=True")
+    base, box_o, box_f, pts, pts_o = _animation_layout(rollout, overviews[0], steps[0], dpi,
+                                                       title)
+    colour = tuple(int(255 * c) for c in matplotlib.colors.to_rgb("tab:blue"))
+    out = []
+    for i, t in enumerate(steps):
+        img = base.copy()
+        _paste(img, box_o, overviews[i], cv2.INTER_AREA)
+        _paste(img, box_f, rollout.frames[t], cv2.INTER_NEAREST)
+        if t > 0:
+            cv2.polylines(img, [pts_o[:t + 1]], False, (115, 115, 115), 1, cv2.LINE_AA, 4)
+            cv2.polylines(img, [pts[:t + 1]], False, colour, 2, cv2.LINE_AA, 4)
+        cv2.circle(img, tuple(int(v) for v in pts[t]), 4 * 16, (214, 39, 40), -1, cv2.LINE_AA, 4)
+        out.append(Image.fromarray(img).quantize(colors=64, method=Image.Quantize.MEDIANCUT,
+                                                 dither=Image.Dither.NONE))
+    out[0].save(path, save_all=True, append_images=out[1:], duration=int(1000 / fps), loop=0)
+    from pathlib import Path
+    return Path(path).stat().st_size
+
+
+def _animation_layout(rollout, overview, t0: int, dpi: int, title: str | None):
+    """The GIF's still parts, drawn once: (RGB background, the overview's and the frame's
+    pixel boxes, the agent's and the oracle's traces as cv2 points with 4 fractional bits)."""
+    import matplotlib.pyplot as plt
+
     x = np.asarray(rollout.positions)
     fig = plt.figure(figsize=(8.0, 3.7), dpi=dpi)
     gs = fig.add_gridspec(2, 2, height_ratios=[1, 1.7], width_ratios=[1, 3.3],
@@ -137,8 +161,8 @@ def patrol_animation(path, rollout, overviews, steps, fps: int = 10, dpi: int = 
     ax_o = fig.add_subplot(gs[0, :])
     ax_f = fig.add_subplot(gs[1, 0])
     ax_s = fig.add_subplot(gs[1, 1])
-    im_o = ax_o.imshow(overviews[0], interpolation="nearest")
-    im_f = ax_f.imshow(rollout.frames[steps[0]], interpolation="nearest")
+    im_o = ax_o.imshow(overview, interpolation="nearest")
+    im_f = ax_f.imshow(rollout.frames[t0], interpolation="nearest")
     for ax in (ax_o, ax_f):
         ax.set_xticks([])
         ax.set_yticks([])
@@ -160,36 +184,27 @@ def patrol_animation(path, rollout, overviews, steps, fps: int = 10, dpi: int = 
     base = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
     H = base.shape[0]
 
-    def box(im):  # pixel rows/cols covered by an AxesImage
-        (c0, r1), (c1, r0) = im.axes.transData.transform(
-            [[im.get_extent()[0], im.get_extent()[2]], [im.get_extent()[1], im.get_extent()[3]]])
-        r0, r1 = H - r0, H - r1
-        return slice(int(round(r0)), int(round(r1))), slice(int(round(c0)), int(round(c1)))
-
-    box_o, box_f = box(im_o), box(im_f)
     def pixels(v):  # data (x, v) -> pixel (col, row) with 4 fractional bits, for cv2
         p = ax_s.transData.transform(np.c_[x, v])
         return np.round(np.c_[p[:, 0], H - p[:, 1]] * 16).astype(np.int32)
 
-    pts, pts_o = pixels(rollout.speeds), pixels(rollout.oracle_speeds)
+    layout = (base, _pixel_box(im_o, H), _pixel_box(im_f, H), pixels(rollout.speeds),
+              pixels(rollout.oracle_speeds))
     plt.close(fig)
-    colour = tuple(int(255 * c) for c in plt.matplotlib.colors.to_rgb("tab:blue"))
+    return layout
 
-    def paste(img, rows, cols, src, interp):
-        h, w = rows.stop - rows.start, cols.stop - cols.start
-        img[rows, cols] = cv2.resize(np.ascontiguousarray(src), (w, h), interpolation=interp)
 
-    out = []
-    for i, t in enumerate(steps):
-        img = base.copy()
-        paste(img, *box_o, overviews[i], cv2.INTER_AREA)
-        paste(img, *box_f, rollout.frames[t], cv2.INTER_NEAREST)
-        if t > 0:
-            cv2.polylines(img, [pts_o[:t + 1]], False, (115, 115, 115), 1, cv2.LINE_AA, 4)
-            cv2.polylines(img, [pts[:t + 1]], False, colour, 2, cv2.LINE_AA, 4)
-        cv2.circle(img, tuple(int(v) for v in pts[t]), 4 * 16, (214, 39, 40), -1, cv2.LINE_AA, 4)
-        out.append(Image.fromarray(img).quantize(colors=64, method=Image.Quantize.MEDIANCUT,
-                                                 dither=Image.Dither.NONE))
-    out[0].save(path, save_all=True, append_images=out[1:], duration=int(1000 / fps), loop=0)
-    from pathlib import Path
-    return Path(path).stat().st_size
+def _pixel_box(im, H: int) -> tuple[slice, slice]:
+    """The rows and columns of the figure's pixels an AxesImage covers."""
+    (c0, r1), (c1, r0) = im.axes.transData.transform(
+        [[im.get_extent()[0], im.get_extent()[2]], [im.get_extent()[1], im.get_extent()[3]]])
+    r0, r1 = H - r0, H - r1
+    return slice(int(round(r0)), int(round(r1))), slice(int(round(c0)), int(round(c1)))
+
+
+def _paste(img, box: tuple[slice, slice], src, interp) -> None:
+    import cv2
+
+    rows, cols = box
+    h, w = rows.stop - rows.start, cols.stop - cols.start
+    img[rows, cols] = cv2.resize(np.ascontiguousarray(src), (w, h), interpolation=interp)

@@ -146,12 +146,12 @@ MUTATE_FUNCS := \
 	'patrolbook.ddpg.x_soft_update__*' 'patrolbook.ddpg.xǁReplayBufferǁadd__*' \
 	'patrolbook.ddpg.xǁReplayBufferǁsample__*' \
 	'patrolbook.train.x__train__*' 'patrolbook.train.x_make_noise__*' \
-	'patrolbook.train.x_validate__*' 'patrolbook.train.x_actor_policy__*' \
+	'patrolbook.train.x_validate__*' 'patrolbook.baselines.x_actor_policy__*' \
 	'patrolbook.train.x_learning_progress__*' 'patrolbook.train.x_noise_sigma__*' \
-	'patrolbook.train.x_lr_factor__*' 'patrolbook.train.x__optimizers__*' \
-	'patrolbook.train.x__set_lr__*' \
-	'patrolbook.gradcam.x__gradcam_chunk__*' 'patrolbook.gradcam.x_gradcam__*' \
-	'patrolbook.gradcam.x_speed_up__*' 'patrolbook.gradcam.x_slow_down__*'
+	'patrolbook.train.x_lr_factor__*' 'patrolbook.train.x_make_optimizers__*' \
+	'patrolbook.train.x__set_lr__*' 'patrolbook.train.x_update__*' 'patrolbook.train.x__show__*' \
+	'patrolbook.gradcam.core.x__gradcam_chunk__*' 'patrolbook.gradcam.core.x_gradcam__*' \
+	'patrolbook.gradcam.core.x_speed_up__*' 'patrolbook.gradcam.core.x_slow_down__*'
 
 mutate: $(STAMP)
 	$(PY) -m pip install $(PIP_FLAGS) --no-build-isolation -e '.[dev]'

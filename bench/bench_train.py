@@ -1,8 +1,9 @@
 """Training throughput: env steps/s and gradient updates/s of a short DDPG run with the
 default TrainConfig; the share of the wall time that the updates take (the same run with
-and without updates); then the cost of one update at 1 and 2 torch threads.
+and without updates); then the cost of one ``train.update``: one shared encoder against
+two, at batch 32 and 64, and at 1 and 2 torch threads.
 
-Kept short (about 30 s on 2 shared cores): 1,500 env steps, 1,000 updates.
+Kept short (about 40 s on 2 shared cores): 1,500 env steps, 1,000 updates.
 """
 
 from __future__ import annotations
@@ -13,47 +14,35 @@ import numpy as np
 import torch
 
 import patrolbook  # noqa: F401  (registers the env)
-from patrolbook.ddpg import ReplayBuffer, actor_loss, critic_loss, make_target
-from patrolbook.train import TrainConfig, build_actor_critic, train
+from patrolbook.ddpg import ReplayBuffer, make_target
+from patrolbook.train import TrainConfig, build_actor_critic, make_optimizers, train, update
 
 STEPS = 1_500
 LEARNING_STARTS = 500
 
 
 def _update_ms(cfg: TrainConfig, threads: int, n: int = 30) -> float:
+    """Mean milliseconds of the library's own update over n calls, after 3 warm-up calls."""
     torch.set_num_threads(threads)
     torch.manual_seed(0)
     ac = build_actor_critic(cfg)
     targ = make_target(ac)
-    opt = torch.optim.Adam(ac.parameters(), lr=1e-3)
+    opts = make_optimizers(cfg, ac)
     rng = np.random.default_rng(0)
     buf = ReplayBuffer((64, 64, 3), capacity=256)
     for _ in range(256):
         o = rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)
         buf.add(o, rng.uniform(-1, 1, 1), -0.01, o, False)
-
-    def update():
-        b = buf.sample(cfg.batch_size, rng)
-        loss_q, info = critic_loss(ac.critic, targ.actor, targ.critic, b, cfg.gamma, cfg.reward_scale)
-        opt.zero_grad(set_to_none=True)
-        loss_q.backward()
-        opt.step()
-        loss_pi, _ = actor_loss(ac.actor, ac.critic, b.obs, cfg.pre_tanh_penalty,
-                                critic_features=info["features"])
-        opt.zero_grad(set_to_none=True)
-        loss_pi.backward()
-        opt.step()
-
     for _ in range(3):
-        update()
+        update(cfg, ac, targ, opts, buf.sample(cfg.batch_size, rng))
     t0 = time.perf_counter()
     for _ in range(n):
-        update()
+        update(cfg, ac, targ, opts, buf.sample(cfg.batch_size, rng))
     return (time.perf_counter() - t0) / n * 1e3
 
 
 def main() -> None:
-    cfg = TrainConfig(total_steps=STEPS, learning_starts=LEARNING_STARTS, eval_every=0,
+    cfg = TrainConfig(total_steps=STEPS, learning_starts=LEARNING_STARTS, val_every=0,
                       val_episodes=0)
     t = train(cfg, progress=False).timing
     t0 = train(cfg.replace(learning_starts=STEPS - 1), progress=False).timing  # one update
@@ -65,8 +54,14 @@ def main() -> None:
     print(f"  gradient updates/s:                {(t['updates'] - 1) / update_s:8.1f} "
           f"({update_s / (t['updates'] - 1) * 1e3:.1f} ms per critic+actor update)")
     print(f"  share of the wall time in updates: {update_s / t['total']:6.1%}")
+    print(f"one train.update, {cfg.threads} thread(s):   batch 32    batch 64")
+    for shared in (True, False):
+        ms = [_update_ms(cfg.replace(shared_encoder=shared, batch_size=bs), cfg.threads)
+              for bs in (32, 64)]
+        name = "shared encoder" if shared else "separate encoders"
+        print(f"  {name:<30}{ms[0]:7.1f} ms {ms[1]:7.1f} ms")
     for threads in (1, 2):
-        print(f"  one update at {threads} thread(s): {_update_ms(cfg, threads):.1f} ms")
+        print(f"  default config at {threads} thread(s): {_update_ms(cfg, threads):.1f} ms")
     torch.set_num_threads(cfg.threads)
 
 

@@ -72,7 +72,7 @@ def _cmd_train(args) -> int:
 
 def _kept(out: str, replacing: bool) -> str:
     """What an interrupted `train --out out` leaves behind, in words."""
-    from patrolbook.train import CheckpointError, load_checkpoint
+    from patrolbook.checkpoint import CheckpointError, load_checkpoint
 
     if replacing:
         return f"{out} still holds the previous run (the unfinished replacement was discarded)"

@@ -69,6 +69,16 @@ def random_policy(seed: int) -> Policy:
     return lambda obs, info: rng.uniform(-1.0, 1.0, size=1).astype(np.float32)
 
 
+def actor_policy(actor) -> Policy:
+    """A trained actor without exploration noise: (obs, info) -> action (1,) float32."""
+    import torch  # only this policy needs torch; the others are numpy
+
+    def policy(obs, info):
+        with torch.no_grad():
+            return actor(torch.from_numpy(np.ascontiguousarray(obs))).numpy()[0]
+    return policy
+
+
 def make_env(cfg: PatrolConfig | None = None, env_id: str = ENV_ID, **kwargs) -> gym.Env:
     """`gymnasium.make` of the patrol environment `env_id` (v0 unless told) with the config."""
     return gym.make(env_id, config=cfg or PatrolConfig(), **kwargs)

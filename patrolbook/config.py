@@ -1,9 +1,9 @@
-"""One frozen config for the warehouse aisle, its camera and the reward.
+"""The two frozen configs: `PatrolConfig` (the warehouse aisle, its camera and the reward,
+every field in its physical unit) and `TrainConfig` (every hyperparameter of a DDPG run).
 
-Every field carries its physical unit. `PatrolConfig(...)` validates itself, so a bad
-value fails where it is written, not thousands of steps later: a value of the wrong type
-raises `FieldTypeError` (a `TypeError` and a `ValueError`), one out of range `ValueError`,
-each naming the field. `check_field_types` is the type check, shared with `TrainConfig`.
+Both validate themselves (`FrozenConfig`), so a bad value fails where it is written, not
+thousands of steps later: a value of the wrong type raises `FieldTypeError` (a `TypeError`
+and a `ValueError`), one out of range `ValueError`, each naming the field.
 """
 
 from __future__ import annotations
@@ -16,9 +16,35 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from patrolbook.seeds import MAX_TRAIN_SEED
+
+
+class FrozenConfig:
+    """What the frozen configs share: each validates itself where it is written (field types
+    first, by ``check_field_types``, then its own ranges in ``_check_values``), and copies and
+    (de)serialises the same way."""
+
+    def __post_init__(self) -> None:
+        check_field_types(self)
+        self._check_values()
+
+    def _check_values(self) -> None:
+        raise NotImplementedError
+
+    def replace(self, **changes):
+        """A copy with some fields changed (validated like any other)."""
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict):
+        return cls(**known_fields(cls, d))  # pairs given as lists (JSON) become tuples
+
 
 @dataclass(frozen=True)
-class PatrolConfig:
+class PatrolConfig(FrozenConfig):
     # --- the aisle (metres) -------------------------------------------------------
     aisle_length: float = 40.0
     """Length of the aisle along the rail, m. The robot patrols between its ends."""
@@ -87,8 +113,7 @@ class PatrolConfig:
     slow_radius: float = 0.5
     """Distance over which a person slows down before its target (arrive behaviour), m."""
 
-    def __post_init__(self) -> None:
-        check_field_types(self)
+    def _check_values(self) -> None:
         _check_positive(self, "aisle_length", "aisle_width", "shelf_depth", "w_fov",
                         "fps", "v_max", "e_d", "zone_length", "person_radius",
                         "walk_speed", "steer_tau", "person_mass", "arrive_radius",
@@ -134,17 +159,6 @@ class PatrolConfig:
         """Camera resolution on the floor, pixels per metre."""
         return self.frame_size / self.w_fov
 
-    def replace(self, **changes) -> "PatrolConfig":
-        """A copy with some fields changed (validated like any other)."""
-        return dataclasses.replace(self, **changes)
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "PatrolConfig":
-        return cls(**known_fields(cls, d))  # pairs given as lists (JSON) become tuples
-
 
 def _check_positive(cfg: PatrolConfig, *names: str) -> None:
     for name in names:
@@ -158,6 +172,104 @@ def _check_nonnegative(cfg: PatrolConfig, *names: str) -> None:
         value = getattr(cfg, name)
         if not math.isfinite(value) or value < 0:
             raise ValueError(f"{name} must be a non-negative finite number, got {value!r}")
+
+
+@dataclass(frozen=True)
+class TrainConfig(FrozenConfig):
+    """Every hyperparameter of a DDPG run. Validated: a value of the wrong type raises
+    ``FieldTypeError`` (a TypeError and a ValueError), one out of range ValueError, each
+    naming the field."""
+
+    seed: int = 0
+    """Seeds torch, numpy and the training episodes (``seed*1000 + k``). 0..89."""
+    total_steps: int = 4_000
+    """Environment steps (frames) of training."""
+    learning_starts: int = 500
+    """Steps of uniform random actions before the first update (fills the buffer)."""
+    batch_size: int = 32
+    update_every: int = 1
+    """Env steps between update rounds."""
+    updates_per_round: int = 1
+    """Gradient updates (critic + actor) per round: update ratio = this / update_every."""
+    gamma: float = 0.0
+    """Discount of the critic's backup, in [0, 1]. 0: the critic regresses the scaled
+    reward alone and the target networks are never evaluated."""
+    polyak: float = 0.99
+    """Target networks: theta_targ <- polyak theta_targ + (1 - polyak) theta. Kept even
+    at gamma = 0, where they are the Polyak average of the nets (see ``deploy``)."""
+    deploy: str = "target"
+    """Which weights the run returns and the checkpoint marks as the policy: "online"
+    (the trained nets) or "target" (their Polyak average). Both are saved."""
+    lr_actor: float = 3e-3
+    lr_critic: float = 3e-3
+    lr_final_fraction: float = 1.0
+    """Both learning rates decay linearly from learning_starts to the last step, down to
+    this fraction (1 = constant)."""
+    reward_scale: float = 100.0
+    """The critic regresses reward_scale * r, so that its targets are of order one."""
+    pre_tanh_penalty: float = 1e-3
+    """Weight of mean u^2 in the actor loss (keeps tanh out of saturation)."""
+    noise: str = "gaussian"
+    """Exploration noise added to the actor's action: "gaussian" (independent per step)
+    or "ou" (the paper's Ornstein-Uhlenbeck process, correlated in time)."""
+    noise_sigma: float = 0.4
+    noise_sigma_final: float | None = None
+    """If set, sigma decays linearly from noise_sigma (at learning_starts) to this at the
+    last step (DrQ-v2's std schedule). None = constant."""
+    ou_theta: float = 0.15
+    ou_dt: float = 1.0
+    """OU time step in env steps; dt = 1 gives lag-1 autocorrelation 1 - theta."""
+    buffer_capacity: int = 20_000
+    shared_encoder: bool = True
+    """One encoder trained by the critic loss; the actor head sees detached features."""
+    c1: int = 16
+    c2: int = 32
+    hidden: int = 128
+    last_layer_init: float = 3e-3
+    layer_norm: bool = False
+    """DrQ-v2 trunk (Linear -> LayerNorm -> Tanh) at the start of each head."""
+    bilinear_critic: bool = False
+    """Critic head input [h, a, a*h] instead of [h, a] (see ``nets.Critic``)."""
+    val_every: int = 2_000
+    """Steps between noise-free validation runs (and at the end); 0 = only at the end."""
+    val_episodes: int = 1
+    threads: int = 1
+    """torch intra-op threads during the run; a run is bit-identical only for the same
+    count. ``python -m bench bench_train`` times an update at 1 and 2 threads."""
+
+    def _check_values(self) -> None:
+        ints = dict(seed=0, total_steps=1, learning_starts=0, batch_size=1, update_every=1,
+                    updates_per_round=0, buffer_capacity=1, c1=1, c2=1, hidden=1,
+                    val_every=0, val_episodes=0, threads=1)
+        for name, lo in ints.items():
+            if getattr(self, name) < lo:
+                raise ValueError(f"TrainConfig.{name} must be an integer >= {lo}, "
+                                 f"got {getattr(self, name)!r}")
+        if self.seed > MAX_TRAIN_SEED:
+            raise ValueError(f"TrainConfig.seed must be <= {MAX_TRAIN_SEED} (training episode "
+                             f"seeds seed*1000+k stay below 90,000), got {self.seed}")
+        floats = dict(gamma=(0.0, 1.0), polyak=(0.0, 1.0), lr_actor=(0.0, None),
+                      lr_critic=(0.0, None), reward_scale=(0.0, None),
+                      pre_tanh_penalty=(0.0, None), noise_sigma=(0.0, None),
+                      lr_final_fraction=(0.0, 1.0), ou_theta=(0.0, None), ou_dt=(0.0, None),
+                      last_layer_init=(0.0, None), noise_sigma_final=(0.0, None))
+        for name, (lo, hi) in floats.items():
+            v = getattr(self, name)
+            if v is not None and not (math.isfinite(v) and lo <= v <= (hi or math.inf)):
+                raise ValueError(f"TrainConfig.{name} must be a finite number in "
+                                 f"[{lo}, {hi if hi is not None else 'inf'}], got {v!r}")
+        for name in ("lr_actor", "lr_critic", "reward_scale", "ou_theta", "ou_dt"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"TrainConfig.{name} must be positive, got {getattr(self, name)!r}")
+        if self.deploy not in ("online", "target"):
+            raise ValueError(f"TrainConfig.deploy must be 'online' or 'target', got {self.deploy!r}")
+        if self.noise not in ("ou", "gaussian"):
+            raise ValueError(f"TrainConfig.noise must be 'ou' or 'gaussian', got {self.noise!r}")
+        if self.noise == "ou" and self.ou_theta * self.ou_dt >= 2:
+            raise ValueError("TrainConfig.ou_theta * ou_dt must be < 2 (else OU diverges)")
+        if self.learning_starts >= self.total_steps:
+            raise ValueError(f"TrainConfig.learning_starts ({self.learning_starts}) must be "
+                             f"below total_steps ({self.total_steps})")
 
 
 # --- type checks shared by the configs ---------------------------------------------------

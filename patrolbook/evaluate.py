@@ -19,12 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from patrolbook.baselines import (best_constant_speed, constant_policy, make_env, mean_return,
+from patrolbook.baselines import (actor_policy, best_constant_speed, constant_policy, make_env, mean_return,
                                   oracle_policy, random_policy, rollout)
 from patrolbook.config import PatrolConfig
 from patrolbook.seeds import EVAL_SEED0, TUNING_SEEDS, check_eval_seeds, eval_seeds
 from patrolbook.storage import atomic_write_text, source_digest
-from patrolbook.train import actor_policy
 
 __all__ = ["EVAL_SEED0", "eval_seeds", "check_eval_seeds", "normalized_score",
            "baselines_for", "read_baselines", "write_baselines", "compute_baselines",
@@ -140,7 +139,7 @@ def load_scored_run(path, command: str):
     """``load_checkpoint(path)`` for a command that scores a run: an unusable checkpoint
     exits with one line; an unfinished run is reported on stderr. Returns
     (ActorCritic, TrainConfig, PatrolConfig, step, finished)."""
-    from patrolbook.train import CheckpointError, load_checkpoint
+    from patrolbook.checkpoint import CheckpointError, load_checkpoint
     try:
         ac, cfg, env_cfg, step = load_checkpoint(path)
     except CheckpointError as e:

@@ -4,15 +4,15 @@ The patrol paper shows Grad-CAM pictures; our simulator also knows where every p
 is, so an explanation can be scored. This module drives an actor without noise through
 evaluation episodes and records, for every frame, the people mask; for every
 `intervene_every`-th frame with people in view it also records that frame re-rendered
-without each of them, the same world state otherwise. `score` then asks `gradcam.py`
+without each of them, the same world state otherwise. `score` then asks `gradcam`
 for the maps and metrics:
 
 - `people_energy_ratio`: energy pointing game of the slow-down map on the people masks
   (1.0 = chance);
 - `randomized_rank_corr`: rank correlation of the maps of the trained and the fully
   randomised actor (Adebayo et al. 2018; low = the map depends on what was learned),
-  averaged over several independent random draws: one draw alone swings from -0.6 to +0.7
-  on our actor, so a single draw says more about the draw than about the map;
+  averaged over several independent random draws (one draw's correlation varies widely
+  from draw to draw; chapter 6 shows the spread);
 - `intervention_rank_corr`: rank correlation, over (frame, person) pairs, between the
   speed change when that person is removed and the signed map's mass on them, its sign
   chosen so that a faithful map scores > 0. Also on the pre-tanh decision u, the quantity
@@ -29,12 +29,11 @@ import numpy as np
 import torch
 from torch import nn
 
-from . import gradcam as gc
-from .baselines import make_env, rollout
+from . import gradcam
+from .baselines import actor_policy, make_env, rollout
 from .config import PatrolConfig
 from .env import action_to_speed
 from .evaluate import check_eval_seeds, eval_seeds, load_scored_run  # noqa: F401  (re-exported)
-from .train import actor_policy
 
 
 @dataclass
@@ -110,26 +109,26 @@ def intervention(actor: nn.Module, rec: Record, maps: np.ndarray, cfg: PatrolCon
 
     `on="speed"` measures the change of the speed in m/s, `on="pre_tanh"` that of u."""
     if not rec.interventions:
-        return gc.intervention_corr(np.zeros(0), np.zeros(0))
+        return gradcam.intervention_corr(np.zeros(0), np.zeros(0))
     out = {"speed": lambda f: speeds(actor, f, cfg), "pre_tanh": lambda f: pre_tanh(actor, f)}[on]
     v = out(rec.frames[[iv.frame for iv in rec.interventions]])
     v_without = out(np.concatenate([iv.without for iv in rec.interventions]))
     delta = v_without - np.repeat(v, [len(iv.people) for iv in rec.interventions])
     mass = np.concatenate([[maps[iv.frame][m].sum() for m in iv.masks] for iv in rec.interventions])
-    return gc.intervention_corr(delta, mass)
+    return gradcam.intervention_corr(delta, mass)
 
 
 def score(actor: nn.Module, rec: Record, cfg: PatrolConfig | None = None, seed: int = 0,
           sanity_frames: int = 200, sanity_draws: int = 5) -> dict:
     """All ground-truth metrics of the actor's Grad-CAM maps on the recorded episodes."""
     cfg = cfg or PatrolConfig()
-    maps = gc.gradcam(actor, None, rec.frames)
-    ep = gc.energy_pointing(gc.slow_down(maps), rec.masks)
+    maps = gradcam.gradcam(actor, None, rec.frames)
+    ep = gradcam.energy_pointing(gradcam.slow_down(maps), rec.masks)
     with_people = np.flatnonzero(rec.masks.any(axis=(1, 2)))
     pick = with_people[np.linspace(0, len(with_people) - 1, min(sanity_frames, len(with_people)))
                        .astype(int)] if len(with_people) else np.arange(0)
     layers = parameter_layers_top_down(actor)
-    draws = [gc.sanity_randomization(actor, rec.frames[pick], layers, seed=seed + 1000 * k)
+    draws = [gradcam.sanity_randomization(actor, rec.frames[pick], layers, seed=seed + 1000 * k)
              for k in range(sanity_draws)]  # independent random weights for each draw
     stage_means = np.mean([d.mean_rho for d in draws], axis=0)
     iv = intervention(actor, rec, maps, cfg)
@@ -184,11 +183,11 @@ def write_figures(actor: nn.Module, rec: Record, out: Path, n: int = 6) -> None:
     import matplotlib.pyplot as plt
     out.mkdir(parents=True, exist_ok=True)
     pick = np.argsort(-rec.masks.sum(axis=(1, 2)), kind="stable")[:n]
-    maps = gc.gradcam(actor, None, rec.frames[pick])
-    vmax = gc.shared_vmax(maps)
+    maps = gradcam.gradcam(actor, None, rec.frames[pick])
+    vmax = gradcam.shared_vmax(maps)
     fig, axes = plt.subplots(2, n, figsize=(2.2 * n, 4.6))
     for j, (frame, m) in enumerate(zip(rec.frames[pick], maps)):
-        gc.overlay(axes[0, j], frame, gc.speed_up(m), vmax, title="speed-up")
-        gc.overlay(axes[1, j], frame, gc.slow_down(m), vmax, title="slow-down")
+        gradcam.overlay(axes[0, j], frame, gradcam.speed_up(m), vmax, title="speed-up")
+        gradcam.overlay(axes[1, j], frame, gradcam.slow_down(m), vmax, title="slow-down")
     fig.savefig(out / "gradcam_overlays.png", dpi=120, bbox_inches="tight")
     plt.close(fig)

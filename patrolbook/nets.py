@@ -33,32 +33,15 @@ Layout (``Encoder``), channels-last uint8 in, channels-first float inside::
   dedicated ``nn.ReLU(inplace=False)`` module that ``Actor.last_conv`` returns, so a
   forward hook on it sees exactly ``A^k``.
 
-Measured supervised ceiling (same network regressed onto the oracle, loss = the true
-per-frame cost -r, 1,500 Adam steps of batch 32, lr 1e-3, frames of 12 episodes at
-random speeds, score normalized like the evaluation's on 2 held-out episodes; an earlier
-env version (horizon 400), so compare rows, not absolute numbers)::
-
-    3x3 stride-1 conv first (16/16/32), MSE-on-action loss, 600 steps  0.63
-    4x4/4 patches 3->32, 1x1 32->32, GAP                              0.68
-    pixel subsampling ::2 then 2x2/2 32, 2x2/2 32, GAP                 0.83
-    2x2/2 16, 2x2/2 32, GAP                                            0.86
-    2x2/2 16, 2x2/2 32, entropy_pool          (this design)            0.92
-
 Actor and critic: one shared encoder
 ------------------------------------
-Measured CPU time per update (critic step + actor step; c1=16, c2=32, 1 thread, 64x64
-frames; median of 3 x 20 updates on the shared 2-core machine)::
-
-                       batch 32    batch 64
-    shared encoder      16.2 ms     34.9 ms
-    separate encoders   29.0 ms     62.7 ms
-
-Decision: **shared** (DrQ-v2). The encoder is trained by the critic loss only; the
-actor head sees the critic's features *detached* inside ``patrolbook.ddpg.actor_loss``
-(the update reuses the features the critic step just computed, so the actor step costs
-two small MLPs). The actor must read exactly what the critic needs -- E_f -- so the
-critic's regression target is a good teacher for the features. ``Actor.forward`` never
-detaches: Grad-CAM's du/dA is the true gradient through the encoder.
+By default (``shared_encoder=True``, as in DrQ-v2) actor and critic share one encoder,
+trained by the critic loss only; the actor head sees the critic's features *detached*
+inside ``patrolbook.ddpg.actor_loss`` (the update reuses the features the critic step
+just computed, so the actor step adds two small MLPs and no encoder pass). The actor
+must read what the critic needs, E_f, so the critic's regression target is a good
+teacher for the features. ``Actor.forward`` never detaches: Grad-CAM's du/dA is the
+true gradient through the encoder.
 """
 
 from __future__ import annotations
@@ -66,7 +49,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-__all__ = ["Encoder", "Actor", "Critic", "ActorCritic", "entropy_pool", "to_float_chw"]
+__all__ = ["Encoder", "Actor", "Critic", "ActorCritic", "entropy_pool", "to_float_chw",
+           "build_actor_critic"]
 
 def to_float_chw(obs: torch.Tensor) -> torch.Tensor:
     """(B,H,W,3) uint8 or float in [0,255] -> (B,3,H,W) float32 in [0,1]."""
@@ -202,3 +186,19 @@ class ActorCritic(nn.Module):
     @property
     def shared_encoder(self) -> bool:
         return self.actor.encoder is self.critic.encoder
+
+
+def build_actor_critic(cfg) -> ActorCritic:
+    """The actor and critic a ``TrainConfig`` describes (one shared encoder, or two)."""
+    kw = dict(c1=cfg.c1, c2=cfg.c2)
+    ln = cfg.layer_norm
+    if cfg.shared_encoder:
+        enc = Encoder(**kw)
+        return ActorCritic(Actor(enc, hidden=cfg.hidden, last_layer_init=cfg.last_layer_init,
+                                 layer_norm=ln),
+                           Critic(enc, hidden=cfg.hidden, layer_norm=ln,
+                                  bilinear=cfg.bilinear_critic))
+    return ActorCritic(Actor(hidden=cfg.hidden, last_layer_init=cfg.last_layer_init,
+                             layer_norm=ln, **kw),
+                       Critic(hidden=cfg.hidden, layer_norm=ln, bilinear=cfg.bilinear_critic,
+                              **kw))

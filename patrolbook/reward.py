@@ -36,7 +36,7 @@ def new_fraction(v, fps: float, w_fov: float):
 
 
 def reward(e_f, v, e_d: float, fps: float, w_fov: float):
-    """The paper's Eq. 2 as a cost to be maximised: r = -|E_d - E_f * v / (fps * w_fov)|."""
+    """The reward to maximise, Eq. 2's distance negated: r = -|E_d - E_f * v / (fps * w_fov)|."""
     return -abs(e_d - e_f * new_fraction(v, fps, w_fov))  # abs: works on floats and arrays
 
 

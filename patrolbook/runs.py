@@ -34,11 +34,12 @@ import torch
 from .config import PatrolConfig
 from .nets import ActorCritic
 from .storage import atomic_write_text, file_digest, remove_stale, source_digest
-from .train import RUN_FILES, TrainConfig, load_checkpoint, train
+from .checkpoint import load_checkpoint
+from .train import RUN_FILES, TrainConfig, train
 
 PACKAGE_DIR = Path(__file__).resolve().parent
-TRAINING_MODULES = ("baselines", "camera", "config", "ddpg", "env", "nets", "reward", "seeds",
-                    "storage", "train", "world")
+TRAINING_MODULES = ("baselines", "camera", "checkpoint", "config", "ddpg", "env", "nets", "reward",
+                    "seeds", "storage", "train", "world")
 """The modules `train` imports, directly or not (a test checks the list is complete)."""
 
 

@@ -17,14 +17,15 @@ import torch
 
 from patrolbook.config import PatrolConfig
 from patrolbook.evaluate import cache_key
-from patrolbook.train import TrainConfig, build_actor_critic, load_checkpoint, save_checkpoint
+from patrolbook.checkpoint import load_checkpoint, save_checkpoint
+from patrolbook.train import TrainConfig, build_actor_critic
 
 NETS = ["--set", "c1=4", "--set", "c2=4", "--set", "hidden=8", "--set", "batch_size=8"]
 QUICK = ["--total-steps", "40", "--set", "learning_starts=20", "--set", "val_episodes=0",
          *NETS, "--no-progress"]
 # long enough to be interrupted: no updates, a checkpoint with every validation
 def long(val_episodes: int = 1) -> list[str]:
-    return ["--total-steps", "20000", "--set", "learning_starts=19990", "--set", "eval_every=300",
+    return ["--total-steps", "20000", "--set", "learning_starts=19990", "--set", "val_every=300",
             "--set", f"val_episodes={val_episodes}", *NETS]
 
 

@@ -4,9 +4,10 @@ import torch
 from torch import nn
 
 from patrolbook.config import PatrolConfig
-from patrolbook.explain import (check_eval_seeds, intervention, parameter_layers_top_down,
-                                record, score, speeds)
-from patrolbook import gradcam as gc
+from patrolbook.explain import (Intervention, Record, check_eval_seeds, intervention,
+                                parameter_layers_top_down, record, score, speeds)
+from patrolbook import gradcam
+from toy_actors import BrightnessActor
 
 CFG = PatrolConfig(horizon=40)
 
@@ -55,7 +56,7 @@ def test_record_matches_the_rollout(rec_and_actor):
 
 def test_intervention_pairs_match_a_direct_computation(rec_and_actor):
     rec, actor = rec_and_actor
-    maps = gc.gradcam(actor, None, rec.frames)
+    maps = gradcam.gradcam(actor, None, rec.frames)
     res = intervention(actor, rec, maps, CFG)
     iv = rec.interventions[0]
     v0 = speeds(actor, rec.frames[iv.frame][None], CFG)[0]
@@ -77,12 +78,47 @@ def test_score_reports_every_metric_and_the_counts(rec_and_actor):
     assert len(set(s["randomized_rank_corr_per_draw"])) == 3  # the draws really differ
     # the intervention correlations are Spearman(delta, -mass) over the same pairs,
     # recomputed here from the pairs themselves
-    maps = gc.gradcam(actor, None, rec.frames)
+    maps = gradcam.gradcam(actor, None, rec.frames)
     for key, on in (("intervention_rank_corr", "speed"), ("intervention_rank_corr_pre_tanh", "pre_tanh")):
         pairs = intervention(actor, rec, maps, CFG, on=on)
-        assert s[key] == pytest.approx(gc.spearman(pairs.delta_speed, -pairs.signed_mass))
+        assert s[key] == pytest.approx(gradcam.spearman(pairs.delta_speed, -pairs.signed_mass))
     assert s["intervention_pairs"] == sum(len(iv.people) for iv in rec.interventions) > 0
 
 
 def test_parameter_layers_are_listed_output_first():
     assert parameter_layers_top_down(TinyActor()) == ["head", "conv"]
+
+
+def scene(people, exclude=()):
+    """people: (slice_y, slice_x, value) each; the 8x8 frame without those in `exclude`."""
+    f = np.zeros((8, 8, 3), np.uint8)
+    for i, (sy, sx, v) in enumerate(people):
+        if i not in exclude:
+            f[sy, sx] = v
+    return f
+
+
+def test_intervention_ranks_people_by_their_known_effect():
+    # brightness sums 200, 800, 300 in the first frame, 360, 250 in the second
+    scenes = [[(slice(0, 1), slice(0, 1), 200), (slice(2, 4), slice(2, 4), 200),
+               (slice(6, 7), slice(0, 3), 100)],
+              [(slice(0, 2), slice(5, 7), 90), (slice(5, 6), slice(5, 6), 250)]]
+    frames = np.stack([scene(p) for p in scenes])
+    ivs = []
+    for t, people in enumerate(scenes):
+        without = np.stack([scene(people, exclude=(i,)) for i in range(len(people))])
+        ivs.append(Intervention(t, np.arange(len(people)), without,
+                                np.any(without != frames[t], axis=-1)))
+    rec = Record(frames, frames.any(axis=-1), np.zeros(2, int), interventions=ivs)
+    actor = BrightnessActor()
+    maps = gradcam.gradcam(actor, None, frames)
+    for on in ("speed", "pre_tanh"):
+        r = intervention(actor, rec, maps, CFG, on=on)
+        assert r.n_pairs == 5 and r.rho == pytest.approx(1.0)
+        assert (r.delta_speed > 0).all() and (r.signed_mass < 0).all()
+    # removing a person raises u by exactly their brightness sum / (64 pixels x 255)
+    u = intervention(actor, rec, maps, CFG, on="pre_tanh")
+    np.testing.assert_allclose(u.delta_speed, np.array([200, 800, 300, 360, 250]) / 64 / 255,
+                               rtol=1e-5)
+    # an anti-faithful map (the signs flipped) scores -1
+    assert intervention(actor, rec, -maps, CFG).rho == pytest.approx(-1.0)

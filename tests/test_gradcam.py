@@ -8,7 +8,8 @@ import pytest
 import torch
 from torch import nn
 
-from patrolbook import gradcam as gc
+from patrolbook import gradcam
+from toy_actors import BrightnessActor
 
 # --------------------------------------------------------------------------- test models
 
@@ -131,14 +132,14 @@ def test_signed_map_equals_hand_computation():
     up = _bilinear_np(low, 4, 4)
 
     model = TinyActor()
-    res = gc.gradcam_full(model, model.last_conv, frame)
+    res = gradcam.gradcam_full(model, model.last_conv, frame)
     np.testing.assert_allclose(res.alpha[0], alpha, rtol=1e-6)
     np.testing.assert_allclose(res.maps_lowres[0], low, rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(res.maps[0], up, rtol=1e-5, atol=1e-5)
     u = 2 * a0.mean() - 3 * a1.mean() + 0.5
     np.testing.assert_allclose(res.target[0], u, rtol=1e-5)
     assert res.maps.dtype == np.float32 and res.maps.shape == (1, 4, 4)
-    np.testing.assert_array_equal(gc.gradcam(model, None, frame), res.maps)
+    np.testing.assert_array_equal(gradcam.gradcam(model, None, frame), res.maps)
 
 
 class CellWeightedActor(nn.Module):
@@ -175,7 +176,7 @@ def test_channel_weights_are_the_spatial_mean_of_a_varying_gradient():
     alpha = W.mean(axis=(1, 2))                          # (0.625, 0.125): no cell has these
     assert not any(np.allclose(alpha, W[:, i, j]) for i in range(2) for j in range(2))
     low = np.tensordot(alpha, a, axes=1)
-    res = gc.gradcam_full(CellWeightedActor(), None, frame)
+    res = gradcam.gradcam_full(CellWeightedActor(), None, frame)
     np.testing.assert_allclose(res.alpha[0], alpha, rtol=1e-6)
     np.testing.assert_allclose(res.maps_lowres[0], low, rtol=1e-5)
     np.testing.assert_allclose(res.target[0], (W * a).sum() + 0.3, rtol=1e-5)
@@ -199,7 +200,7 @@ def test_matches_independent_autograd_on_small_cnn():
     model = SmallCNN()
     frames = _frames(5)
     want, want_low = _independent(model, frames)
-    res = gc.gradcam_full(model, model.last_conv, frames)
+    res = gradcam.gradcam_full(model, model.last_conv, frames)
     tol = 1e-5 * np.abs(want_low).max()
     np.testing.assert_allclose(res.maps_lowres, want_low, rtol=1e-5, atol=tol)
     np.testing.assert_allclose(res.maps, want, rtol=1e-5, atol=tol)
@@ -210,9 +211,9 @@ def test_batched_equals_per_frame_and_chunking():
     model = SmallCNN()
     model.train()  # BatchNorm would mix frames in train mode; gradcam must use eval
     frames = _frames(6, seed=1)
-    batched = gc.gradcam(model, model.last_conv, frames)
-    chunked = gc.gradcam(model, model.last_conv, frames, batch_size=4)
-    single = np.concatenate([gc.gradcam(model, model.last_conv, frames[i:i + 1])
+    batched = gradcam.gradcam(model, model.last_conv, frames)
+    chunked = gradcam.gradcam(model, model.last_conv, frames, batch_size=4)
+    single = np.concatenate([gradcam.gradcam(model, model.last_conv, frames[i:i + 1])
                              for i in range(len(frames))])
     np.testing.assert_allclose(batched, single, rtol=1e-5, atol=1e-7)
     np.testing.assert_allclose(batched, chunked, rtol=1e-5, atol=1e-7)
@@ -220,7 +221,7 @@ def test_batched_equals_per_frame_and_chunking():
 
 def test_hooks_removed_also_after_exception():
     model = SmallCNN()
-    gc.gradcam(model, model.last_conv, _frames(2))
+    gradcam.gradcam(model, model.last_conv, _frames(2))
     assert len(model.last_conv._forward_hooks) == 0
 
     def bad_target(x):
@@ -229,7 +230,7 @@ def test_hooks_removed_also_after_exception():
 
     model.train()
     with pytest.raises(RuntimeError, match="boom"):
-        gc.gradcam(model, model.last_conv, _frames(2), target=bad_target)
+        gradcam.gradcam(model, model.last_conv, _frames(2), target=bad_target)
     assert len(model.last_conv._forward_hooks) == 0
     assert all(m.training for m in model.modules())
     assert all(len(m._forward_hooks) == 0 for m in model.modules())
@@ -239,8 +240,8 @@ def test_inplace_relu_after_hooked_layer_does_not_corrupt_map():
     frames = _frames(3, seed=2)
     ref_model = SmallCNN(inplace_relu=False, seed=3)
     ip_model = SmallCNN(inplace_relu=True, seed=3)
-    ref = gc.gradcam(ref_model, ref_model.last_conv, frames)
-    got = gc.gradcam(ip_model, ip_model.last_conv, frames)
+    ref = gradcam.gradcam(ref_model, ref_model.last_conv, frames)
+    got = gradcam.gradcam(ip_model, ip_model.last_conv, frames)
     np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-7)
     want = _independent(ref_model, frames)[0]
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5 * np.abs(want).max())
@@ -266,7 +267,7 @@ def test_mode_requires_grad_and_param_grads_untouched():
     flags = {n: p.requires_grad for n, p in model.named_parameters()}
     modes = {n: m.training for n, m in model.named_modules()}
     bn_stats = model.bn1.running_mean.clone()
-    gc.gradcam(model, model.last_conv, _frames(3))
+    gradcam.gradcam(model, model.last_conv, _frames(3))
     assert {n: p.requires_grad for n, p in model.named_parameters()} == flags
     assert {n: m.training for n, m in model.named_modules()} == modes
     assert all(p.grad is None for p in model.parameters())
@@ -276,24 +277,24 @@ def test_mode_requires_grad_and_param_grads_untouched():
 def test_works_with_frozen_model_no_grad_and_inference_tensors():
     model = SmallCNN()
     frames = _frames(2, seed=4)
-    want = gc.gradcam(model, model.last_conv, frames)
+    want = gradcam.gradcam(model, model.last_conv, frames)
     model.requires_grad_(False)
     with torch.no_grad():
-        got = gc.gradcam(model, "conv3", frames)
+        got = gradcam.gradcam(model, "conv3", frames)
     np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-8)
     with torch.inference_mode():
         t = torch.from_numpy(frames).clone()
-    np.testing.assert_allclose(gc.gradcam(model, None, t), want, rtol=1e-6, atol=1e-8)
+    np.testing.assert_allclose(gradcam.gradcam(model, None, t), want, rtol=1e-6, atol=1e-8)
 
 
 def test_bad_targets_and_layers_raise():
     model = SmallCNN()
     with pytest.raises(ValueError, match="one scalar per frame"):
-        gc.gradcam(model, None, _frames(2), target=lambda x: model.pre_tanh(x).repeat(1, 2))
+        gradcam.gradcam(model, None, _frames(2), target=lambda x: model.pre_tanh(x).repeat(1, 2))
     with pytest.raises(RuntimeError, match="not called"):
-        gc.gradcam(model, model.unused, _frames(2))
+        gradcam.gradcam(model, model.unused, _frames(2))
     with pytest.raises(ValueError, match="batched"):
-        gc.gradcam(model, None, _frames(1)[0])
+        gradcam.gradcam(model, None, _frames(1)[0])
     assert all(len(m._forward_hooks) == 0 for m in model.modules())
 
 
@@ -319,30 +320,30 @@ def test_hook_errors_name_the_problem():
     model = SmallCNN()
     with pytest.raises(ValueError, match=r"^the hooked layer must output one \(B,K,h,w\) tensor, "
                                          r"got Tensor torch.Size\(\[2, 1\]\)$"):
-        gc.gradcam(model, model.fc2, _frames(2))
+        gradcam.gradcam(model, model.fc2, _frames(2))
     with pytest.raises(ValueError, match=r"^the hooked layer must output one \(B,K,h,w\) tensor, "
                                          r"got tuple $"):
-        gc.gradcam(PairActor(), "pair", _frames(2))
+        gradcam.gradcam(PairActor(), "pair", _frames(2))
     with pytest.raises(RuntimeError, match=r"^the hooked layer ran more than once in one target "
                                            r"evaluation; Grad-CAM needs a single A per frame$"):
-        gc.gradcam(model, model.conv3, _frames(2),
+        gradcam.gradcam(model, model.conv3, _frames(2),
                    target=lambda x: model.pre_tanh(x) + model.pre_tanh(x))
     with pytest.raises(RuntimeError, match=r"^the hooked layer was not called while computing "
                                            r"the target; is it part of the model's forward\?$"):
-        gc.gradcam(model, model.unused, _frames(2))
+        gradcam.gradcam(model, model.unused, _frames(2))
 
 
 def test_speed_up_slow_down_split_the_signed_map():
     m = np.array([[-2.0, 0.0], [1.5, -0.5]], dtype=np.float32)
-    np.testing.assert_array_equal(gc.speed_up(m), [[0, 0], [1.5, 0]])
-    np.testing.assert_array_equal(gc.slow_down(m), [[2, 0], [0, 0.5]])
-    np.testing.assert_array_equal(gc.speed_up(m) - gc.slow_down(m), m)
+    np.testing.assert_array_equal(gradcam.speed_up(m), [[0, 0], [1.5, 0]])
+    np.testing.assert_array_equal(gradcam.slow_down(m), [[2, 0], [0, 0.5]])
+    np.testing.assert_array_equal(gradcam.speed_up(m) - gradcam.slow_down(m), m)
     t = torch.from_numpy(m)
-    for half, np_half in ((gc.speed_up, gc.speed_up(m)), (gc.slow_down, gc.slow_down(m))):
+    for half, np_half in ((gradcam.speed_up, gradcam.speed_up(m)), (gradcam.slow_down, gradcam.slow_down(m))):
         out = half(t)                                     # torch in, torch out
         assert isinstance(out, torch.Tensor) and torch.equal(out, torch.from_numpy(np_half))
     g = torch.from_numpy(m).requires_grad_(True)            # and stays differentiable
-    (gc.speed_up(g).sum() + 2 * gc.slow_down(g).sum()).backward()
+    (gradcam.speed_up(g).sum() + 2 * gradcam.slow_down(g).sum()).backward()
     np.testing.assert_array_equal(g.grad.numpy(), np.where(m > 0, 1.0, np.where(m < 0, -2.0, 0.0)))
 
 
@@ -350,9 +351,9 @@ def test_real_actor_if_present():
     nets = pytest.importorskip("patrolbook.nets")
     actor = nets.Actor()
     frames = _frames(4, seed=5)
-    res = gc.gradcam_full(actor, actor.last_conv, frames)
+    res = gradcam.gradcam_full(actor, actor.last_conv, frames)
     assert res.maps.shape == (4, 64, 64)
-    single = gc.gradcam(actor, actor.last_conv, frames[2:3])
+    single = gradcam.gradcam(actor, actor.last_conv, frames[2:3])
     np.testing.assert_allclose(res.maps[2:3], single, rtol=1e-4, atol=1e-9)
     with torch.no_grad():
         u = actor.pre_tanh(torch.from_numpy(frames)).numpy().ravel()
@@ -370,14 +371,14 @@ def test_shared_vmax_and_overlay():
 
     a = np.array([[0.0, -3.0]])
     b = np.array([[2.0, 1.0]])
-    assert gc.shared_vmax([a, b]) == 3.0
-    assert gc.shared_vmax(np.zeros((2, 2))) == 1.0
+    assert gradcam.shared_vmax([a, b]) == 3.0
+    assert gradcam.shared_vmax(np.zeros((2, 2))) == 1.0
     fig, axes = plt.subplots(1, 2)
     frame = np.zeros((1, 2, 3), np.uint8)
-    im0 = gc.overlay(axes[0], frame, a, 3.0)
-    im1 = gc.overlay(axes[1], frame, gc.speed_up(b), 3.0)
+    im0 = gradcam.overlay(axes[0], frame, a, 3.0)
+    im1 = gradcam.overlay(axes[1], frame, gradcam.speed_up(b), 3.0)
     assert im0.get_clim() == (-3.0, 3.0) and im1.get_clim() == (0.0, 3.0)
-    gc.add_colorbar(fig, im0, axes)
+    gradcam.add_colorbar(fig, im0, axes)
     plt.close(fig)
 
 
@@ -385,13 +386,13 @@ def test_shared_vmax_and_overlay():
 
 
 def test_rankdata_and_spearman_with_ties():
-    np.testing.assert_array_equal(gc.rankdata([10, 20, 20, 5]), [2, 3.5, 3.5, 1])
-    np.testing.assert_array_equal(gc.rankdata([1, 1, 1]), [2, 2, 2])
+    np.testing.assert_array_equal(gradcam.rankdata([10, 20, 20, 5]), [2, 3.5, 3.5, 1])
+    np.testing.assert_array_equal(gradcam.rankdata([1, 1, 1]), [2, 2, 2])
     # ranks x: 1, 2.5, 2.5, 4 ; y: 1, 3, 2, 4 -> cov 4.5, var 4.5 and 5 -> sqrt(0.9)
-    assert gc.spearman([1, 2, 2, 3], [1, 3, 2, 4]) == pytest.approx(np.sqrt(0.9), abs=1e-12)
-    assert gc.spearman([1, 2, 3], [10, 100, 1000]) == pytest.approx(1.0)
-    assert gc.spearman([1, 2, 3], [3, 2, 1]) == pytest.approx(-1.0)
-    assert np.isnan(gc.spearman([1, 1, 1], [1, 2, 3]))
+    assert gradcam.spearman([1, 2, 2, 3], [1, 3, 2, 4]) == pytest.approx(np.sqrt(0.9), abs=1e-12)
+    assert gradcam.spearman([1, 2, 3], [10, 100, 1000]) == pytest.approx(1.0)
+    assert gradcam.spearman([1, 2, 3], [3, 2, 1]) == pytest.approx(-1.0)
+    assert np.isnan(gradcam.spearman([1, 1, 1], [1, 2, 3]))
 
 
 # --------------------------------------------------------------------------- energy pointing
@@ -407,7 +408,7 @@ def test_energy_pointing_known_answer_and_counts():
     maps[1, 0, :2] = 1.0             # 2 on the mask, nothing off it
     maps[2] = 1.0                    # frame 2: no people
     masks[3, 1, 1] = True            # frame 3: people, zero map
-    r = gc.energy_pointing(maps, masks)
+    r = gradcam.energy_pointing(maps, masks)
     assert (r.n_used, r.n_no_people, r.n_zero_map, r.n_frames) == (2, 1, 1, 4)
     assert r.share == pytest.approx(6 / 10)
     assert r.baseline == pytest.approx(6 / 32)
@@ -420,14 +421,14 @@ def test_energy_pointing_uniform_maps_and_edge_cases():
     masks[0, :2, :2] = True          # p = 1/4
     masks[1, 0, 0] = True            # p = 1/16
     maps = np.stack([np.full((4, 4), 5.0), np.full((4, 4), 1.0)])
-    r = gc.energy_pointing(maps, masks)
+    r = gradcam.energy_pointing(maps, masks)
     assert r.ratio_mass_weighted == pytest.approx(1.0)   # uniform = chance, whatever the mass
-    empty = gc.energy_pointing(np.ones((3, 4, 4)), np.zeros((3, 4, 4), bool))
+    empty = gradcam.energy_pointing(np.ones((3, 4, 4)), np.zeros((3, 4, 4), bool))
     assert empty.n_used == 0 and empty.n_no_people == 3 and np.isnan(empty.ratio)
-    zero = gc.energy_pointing(np.zeros((2, 4, 4)), masks)
+    zero = gradcam.energy_pointing(np.zeros((2, 4, 4)), masks)
     assert zero.n_used == 0 and zero.n_zero_map == 2 and np.isnan(zero.ratio)
     with pytest.raises(ValueError, match="non-negative"):
-        gc.energy_pointing(-np.ones((2, 4, 4)), masks)
+        gradcam.energy_pointing(-np.ones((2, 4, 4)), masks)
 
 
 # --------------------------------------------------------------------------- sanity check
@@ -439,7 +440,7 @@ def test_sanity_randomization():
     rng_state = torch.random.get_rng_state()
     frames = _frames(4, seed=6)
     layers = ["unused", "fc2", "fc1", "conv3"]
-    r = gc.sanity_randomization(model, frames, layers, seed=7)
+    r = gradcam.sanity_randomization(model, frames, layers, seed=7)
     # the model and the global RNG are untouched
     assert all(torch.equal(before[k], v) for k, v in model.state_dict().items())
     assert torch.equal(torch.random.get_rng_state(), rng_state)
@@ -447,80 +448,18 @@ def test_sanity_randomization():
     assert r.mean_rho[0] == pytest.approx(1.0)            # a layer the map does not use
     assert all(-1 <= v <= 1 for v in r.mean_rho) and r.n_nan == [0, 0, 0, 0]
     assert r.mean_rho[-1] < 0.9
-    again = gc.sanity_randomization(model, frames, layers, seed=7)
+    again = gradcam.sanity_randomization(model, frames, layers, seed=7)
     assert again.mean_rho == r.mean_rho
     with pytest.raises(KeyError):
-        gc.sanity_randomization(model, frames, ["nope"], seed=0)
+        gradcam.sanity_randomization(model, frames, ["nope"], seed=0)
 
 
 # --------------------------------------------------------------------------- intervention
 
 
-class BrightnessActor(nn.Module):
-    """u = -mean brightness: bright people slow it down in proportion to their pixels."""
-
-    def __init__(self):
-        super().__init__()
-        self.conv = nn.Conv2d(3, 1, 1, bias=False)
-        with torch.no_grad():
-            self.conv.weight.fill_(1 / 3)
-
-    @property
-    def last_conv(self):
-        return self.conv
-
-    def pre_tanh(self, obs):
-        return -self.conv(_to_chw(obs) / 255.0).mean(dim=(1, 2, 3))[:, None]
-
-    def forward(self, obs):
-        return torch.tanh(self.pre_tanh(obs))
-
-
-def _scene(people):
-    """people: list of (slice_y, slice_x, value). Returns frame and render_without."""
-    def render(exclude=()):
-        f = np.zeros((8, 8, 3), np.uint8)
-        for i, (sy, sx, v) in enumerate(people):
-            if i not in exclude:
-                f[sy, sx] = v
-        return f
-    return render
-
-
 def test_intervention_corr_sign_convention():
-    r = gc.intervention_corr([0.3, 0.2, 0.1], [-3.0, -2.0, -1.0])
+    r = gradcam.intervention_corr([0.3, 0.2, 0.1], [-3.0, -2.0, -1.0])
     assert r.rho == pytest.approx(1.0) and r.n_pairs == 3
-
-
-def test_intervention_rank_corr_with_callables():
-    model = BrightnessActor()
-    s1 = _scene([(slice(0, 1), slice(0, 1), 200), (slice(2, 4), slice(2, 4), 200),
-                 (slice(6, 7), slice(0, 3), 100)])      # brightness sums 200, 800, 300
-    s2 = _scene([(slice(0, 2), slice(5, 7), 90), (slice(5, 6), slice(5, 6), 250)])  # 360, 250
-
-    def states():
-        for render, n in ((s1, 3), (s2, 2)):
-            yield render(), range(n), lambda i, r=render: r(exclude=(i,)), None
-
-    r = gc.intervention_rank_corr(model, None, states())
-    assert r.n_pairs == 5
-    assert r.rho == pytest.approx(1.0)
-    assert (r.delta_speed > 0).all() and (r.signed_mass < 0).all()
-    # an anti-faithful speed reading flips the sign
-    anti = gc.intervention_rank_corr(
-        model, None, states(),
-        speed_fn=lambda f: -model(torch.from_numpy(f)).detach().numpy().ravel())
-    assert anti.rho == pytest.approx(-1.0)
-    # explicit masks give the same masses as the default (pixels that change)
-    d, m = gc.intervention_samples(model, None, s1(), [1], lambda i: s1(exclude=(i,)),
-                                   lambda i: np.pad(np.ones((2, 2), bool), ((2, 4), (2, 4))))
-    np.testing.assert_allclose(m, r.signed_mass[1:2], rtol=1e-6)
-    # ... and so does an (n,H,W) array aligned with `people` (env.person_masks() form)
-    masks = np.stack([np.any(s1() != s1(exclude=(i,)), axis=-1) for i in range(3)])
-    d2, m2 = gc.intervention_samples(model, None, s1(), [0, 1, 2], lambda i: s1(exclude=(i,)),
-                                     masks)
-    np.testing.assert_allclose(m2, r.signed_mass[:3], rtol=1e-6)
-    np.testing.assert_allclose(d2, r.delta_speed[:3], rtol=1e-6)
 
 
 # --------------------------------------------------------------------------- deletion curve
@@ -532,12 +471,12 @@ def test_deletion_curve_known_answer():
     vals = np.random.default_rng(0).permutation(vals.ravel()).reshape(4, 4)
     frame = np.repeat(vals[:, :, None], 3, axis=2)
     cam = vals.astype(float)                           # delete brightest first
-    c = gc.deletion_curve(model, frame, cam, steps=4, baseline=0)
+    c = gradcam.deletion_curve(model, frame, cam, steps=4, baseline=0)
     np.testing.assert_allclose(c.fractions, [0, 0.25, 0.5, 0.75, 1.0])
     srt = np.sort(vals.ravel())[::-1].astype(float)
     want = [np.tanh(-srt[n:].sum() / 255.0 / 16) for n in (0, 4, 8, 12, 16)]
-    np.testing.assert_allclose(c.speeds, want, rtol=1e-5, atol=1e-6)
-    assert np.all(np.diff(c.speeds) > 0)               # removing slow-down pixels speeds up
-    med = gc.deletion_curve(model, frame, cam, steps=2)
-    np.testing.assert_allclose(med.speeds[-1], np.tanh(-float(np.median(vals).astype(np.uint8)) / 255.0),
+    np.testing.assert_allclose(c.actions, want, rtol=1e-5, atol=1e-6)
+    assert np.all(np.diff(c.actions) > 0)               # removing slow-down pixels speeds up
+    med = gradcam.deletion_curve(model, frame, cam, steps=2)
+    np.testing.assert_allclose(med.actions[-1], np.tanh(-float(np.median(vals).astype(np.uint8)) / 255.0),
                                rtol=1e-5)

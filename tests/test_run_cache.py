@@ -20,7 +20,7 @@ from patrolbook.evaluate import baselines_for
 from patrolbook.train import TrainConfig
 
 TINY = TrainConfig(total_steps=120, learning_starts=60, batch_size=8, c1=4, c2=4, hidden=8,
-                   eval_every=0, val_episodes=1)
+                   val_every=0, val_episodes=1)
 TINY_ENV = PatrolConfig(horizon=40, frame_size=32)
 
 
@@ -88,7 +88,7 @@ from patrolbook import runs
 from patrolbook.config import PatrolConfig
 from patrolbook.train import TrainConfig
 runs.train_cached(TrainConfig(total_steps=20000, learning_starts=19990, c1=4, c2=4, hidden=8,
-                              batch_size=8, eval_every=200, val_episodes=1),
+                              batch_size=8, val_every=200, val_episodes=1),
                   PatrolConfig(horizon=40, frame_size=32), progress=False)
 """
 

@@ -7,7 +7,7 @@ from patrolbook import runs
 from patrolbook.config import PatrolConfig
 from patrolbook.train import TrainConfig
 
-TINY = TrainConfig(total_steps=120, learning_starts=60, batch_size=8, eval_every=0,
+TINY = TrainConfig(total_steps=120, learning_starts=60, batch_size=8, val_every=0,
                    val_episodes=1)
 TINY_ENV = PatrolConfig(horizon=40, frame_size=32)
 
@@ -47,9 +47,9 @@ def test_baselines_cache_key_covers_what_the_baselines_import():
 
 def test_reference_cache_key_covers_what_the_references_import():
     from patrolbook import references
-    seen = _imported_from("references") - {"evaluate", "storage", "train", "nets", "ddpg"}
+    seen = _imported_from("references") - {"evaluate", "storage", "checkpoint", "nets"}
     # evaluate is imported for normalized_score only, storage for writing the cache;
-    # train, nets and ddpg come in through evaluate and never run in a reference
+    # checkpoint and nets come in through evaluate's run loader and never run in a reference
     assert seen <= set(references.CODE_MODULES), seen - set(references.CODE_MODULES)
 
 

@@ -10,8 +10,8 @@ import torch
 from patrolbook.storage import (DamagedFileError, check_output_dir, check_output_file,
                                 check_torch_file)
 from patrolbook.config import PatrolConfig
-from patrolbook.train import (CheckpointError, TrainConfig, build_actor_critic, load_checkpoint,
-                              save_checkpoint)
+from patrolbook.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from patrolbook.train import TrainConfig, build_actor_critic
 
 
 @pytest.fixture

@@ -8,11 +8,11 @@ import torch
 
 from patrolbook.config import PatrolConfig
 from patrolbook.evaluate import check_eval_seeds, eval_seeds, normalized_score
-from patrolbook.train import (CheckpointError, TrainConfig, build_actor_critic,
-                              load_checkpoint, save_checkpoint, train)
+from patrolbook.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from patrolbook.train import TrainConfig, build_actor_critic, train
 
 TINY = dict(total_steps=300, learning_starts=64, batch_size=16, c1=8, c2=8, hidden=16,
-            eval_every=0, val_episodes=0, buffer_capacity=1000)
+            val_every=0, val_episodes=0, buffer_capacity=1000)
 
 
 @pytest.fixture(scope="module")

@@ -19,16 +19,18 @@ import torch
 import patrolbook.train as train_mod
 from patrolbook.config import PatrolConfig
 from patrolbook.ddpg import GaussianNoise, OUNoise
-from patrolbook.train import VAL_SEED0, TrainConfig, make_noise, train
+from patrolbook.checkpoint import load_checkpoint
+from patrolbook.seeds import VAL_SEED0
+from patrolbook.train import TrainConfig, make_noise, train
 
 ENV = PatrolConfig(horizon=25, frame_size=32)
 CFG = TrainConfig(seed=2, total_steps=100, learning_starts=30, batch_size=8, c1=4, c2=4,
-                  hidden=8, buffer_capacity=60, gamma=0.9, eval_every=40, val_episodes=2,
+                  hidden=8, buffer_capacity=60, gamma=0.9, val_every=40, val_episodes=2,
                   update_every=3, updates_per_round=2,
                   lr_actor=2e-3, lr_critic=4e-3, lr_final_fraction=0.25,
                   noise_sigma=0.4, noise_sigma_final=0.1)
 EVAL_SEED0 = 100_000
-VAL_STEPS = [40, 80, 100]  # every eval_every steps and at the end
+VAL_STEPS = [40, 80, 100]  # every val_every steps and at the end
 # the loop's collaborators as the library defines them (wrapped afresh for every run)
 REAL = dict(ReplayBuffer=train_mod.ReplayBuffer, make_noise=train_mod.make_noise,
             explore=train_mod.explore, critic_loss=train_mod.critic_loss,
@@ -111,7 +113,7 @@ def _record_run(monkeypatch, cfg: TrainConfig, progress: bool = False, out_dir=N
             q_next = critic_targ(batch.next_obs, actor_targ(batch.next_obs)).reshape(-1)
         want = cfg.reward_scale * batch.reward + cfg.gamma * (1 - batch.terminated) * q_next
         seen.backups.append((batch, info["backup"].reshape(-1).clone(), want))
-        seen.losses.append(("q", len(seen.envs[0].actions), float(loss)))
+        seen.losses.append(("q", len(seen.envs[0].actions), float(loss.detach())))
         return loss, info
     monkeypatch.setattr(train_mod, "critic_loss", critic_loss)
 
@@ -119,7 +121,7 @@ def _record_run(monkeypatch, cfg: TrainConfig, progress: bool = False, out_dir=N
         # the actor's update reads the critic's features of s from before the critic's step
         seen.actor_args.append((pre_tanh_penalty, critic_features is seen.features))
         loss, info = REAL["actor_loss"](actor, critic, obs, pre_tanh_penalty, critic_features)
-        seen.losses.append(("pi", len(seen.envs[0].actions), float(loss)))
+        seen.losses.append(("pi", len(seen.envs[0].actions), float(loss.detach())))
         return loss, info
     monkeypatch.setattr(train_mod, "actor_loss", actor_loss)
 
@@ -157,7 +159,7 @@ def check_checkpoints_are_written_at_each_validation_and_at_the_end(run):
         assert c["cfg"] == CFG and c["env_cfg"] == ENV
         rows = c["curve"].splitlines()[1:]          # the curve is written first, up to this step
         assert len(rows) == sum(1 for r in run.result.curve if r["step"] <= c["step"])
-    assert train_mod.load_checkpoint(run.out)[3] == CFG.total_steps
+    assert load_checkpoint(run.out)[3] == CFG.total_steps
     assert run.result.checkpoint == run.out / "checkpoint.pt"
     # deploy = "target": the returned networks are the Polyak average
     target = run.saved[-1]["target"].state_dict()
@@ -168,7 +170,7 @@ def check_checkpoints_are_written_at_each_validation_and_at_the_end(run):
 def check_validation_uses_its_own_seeds_never_evaluation_ones(run):
     val_env = run.envs[1]
     n_val = len([t for t in range(1, CFG.total_steps + 1)
-                 if t % CFG.eval_every == 0 or t == CFG.total_steps])   # at 40, 80 and the end
+                 if t % CFG.val_every == 0 or t == CFG.total_steps])   # at 40, 80 and the end
     want = [VAL_SEED0 + i for i in range(CFG.val_episodes)]
     assert val_env.seeds == want * n_val
     assert all(90_005 <= s < EVAL_SEED0 for s in val_env.seeds)       # above tuning's seeds
@@ -280,7 +282,7 @@ class Bar:
 
 def test_progress_bar_counts_every_step_and_shows_the_latest_rows(monkeypatch):
     cfg = TrainConfig(seed=3, total_steps=250, learning_starts=230, batch_size=4, c1=4, c2=4,
-                      hidden=8, buffer_capacity=300, eval_every=100, val_episodes=1)
+                      hidden=8, buffer_capacity=300, val_every=100, val_episodes=1)
     bar = Bar()
     monkeypatch.setattr(train_mod, "_progress", lambda total, enabled: bar if enabled else None)
     seen = _record_run(monkeypatch, cfg, progress=True)
@@ -300,7 +302,7 @@ def test_progress_bar_counts_every_step_and_shows_the_latest_rows(monkeypatch):
 
 def test_constant_schedules_by_default_and_separate_encoders_train(monkeypatch, capsys):
     cfg = TrainConfig(seed=1, total_steps=40, learning_starts=20, batch_size=4, c1=4, c2=4,
-                      hidden=8, buffer_capacity=50, eval_every=0, val_episodes=0,
+                      hidden=8, buffer_capacity=50, val_every=0, val_episodes=0,
                       shared_encoder=False, deploy="online")
     torch.manual_seed(cfg.seed)
     init = train_mod.build_actor_critic(cfg).actor.encoder.state_dict()

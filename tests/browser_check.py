@@ -8,7 +8,8 @@ by the check itself, and the script exits non-zero unless, on every page:
 - no http(s) request was made (each one is recorded, then failed);
 - every local resource the page asked for loaded;
 - every equation (each ``.math`` element Sphinx writes) holds an ``mjx-container``, the
-  element MathJax 3 emits, and no TeX error (``mjx-merror``) or undefined macro is shown;
+  element MathJax 3 emits, and no TeX error (``mjx-merror``), undefined macro or escape left
+  as literal text (``\\text{a\\_b}``) is shown;
 - no raw ``\\(``, ``\\[`` or ``$$`` is left in the text outside code blocks;
 - every MathJax font the page used loaded.
 
@@ -79,6 +80,9 @@ PAGE_PROBE_JS = r"""
     // MathJax shows an undefined macro as its name in red text (noundefined).
     undefined_macros: [...document.querySelectorAll("mjx-assistive-mml mtext")]
       .map(t => t.textContent).filter(t => t.startsWith("\\")),
+    // \text{} takes its argument verbatim: an escape such as \_ in it shows as written.
+    literal_tex: [...document.querySelectorAll("mjx-assistive-mml mtext")]
+      .map(t => t.textContent).filter(t => !t.startsWith("\\") && t.includes("\\")),
     text: texts.join(" "),
     fonts_loaded: fonts.filter(f => f.status === "loaded").length,
     fonts_failed: fonts.filter(f => f.status === "error").map(f => f.family),
@@ -232,6 +236,8 @@ def page_problems(probe, recorder):
         problems.append(f"{probe['merrors']} TeX errors shown")
     if probe["undefined_macros"]:
         problems.append("undefined TeX macros: " + ", ".join(probe["undefined_macros"]))
+    if probe["literal_tex"]:
+        problems.append("TeX escapes shown as text: " + ", ".join(probe["literal_tex"]))
     found = raw_delimiters(probe["text"])
     if found:
         problems.append("raw TeX left in the text: " + ", ".join(found))

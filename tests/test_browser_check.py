@@ -84,9 +84,11 @@ def test_a_remote_script_is_blocked_and_its_math_left_raw(tab, tmp_path):
 
 def test_tex_mistakes_are_reported(tab, tmp_path):
     body = ('<span class="math">\\(\\nosuchmacro x\\)</span> '
-            '<span class="math">\\(\\frac{1}{\\)</span> <span class="math">\\(x^{}}\\)</span>')
+            '<span class="math">\\(\\frac{1}{\\)</span> <span class="math">\\(x^{}}\\)</span> '
+            '<span class="math">\\(\\text{a\\_b} + \\mathrm{c\\_d}\\)</span>')
     probe, problems, _ = check(tab, tmp_path, body)
     assert "undefined TeX macros: \\nosuchmacro" in problems
-    assert "1 of 3 equations not typeset" in problems
+    assert "TeX escapes shown as text: a\\_b" in problems      # \mathrm{c\_d} typesets c_d
+    assert "1 of 4 equations not typeset" in problems
     assert "1 TeX errors shown" in problems
     assert "raw TeX left in the text: \\(" in problems

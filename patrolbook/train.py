@@ -5,8 +5,8 @@ the loop of Spinning Up's DDPG pseudocode with the small tested functions of
 ``patrolbook.ddpg``. Given ``out_dir`` it writes
 
 * ``checkpoint.pt``: weights, the ``TrainConfig`` and the env's ``PatrolConfig`` as plain
-  dicts, written atomically and read back with ``torch.load(weights_only=True)`` by
-  :func:`load_checkpoint`;
+  dicts, written atomically by ``patrolbook.checkpoint`` (whose ``load_checkpoint`` reads it
+  back with ``torch.load(weights_only=True)``);
 * ``curve.csv``: one row per finished training episode and per validation, with no
   wall-clock columns, so a re-run with the same seed writes the same file.
 

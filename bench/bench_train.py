@@ -3,7 +3,7 @@ default TrainConfig; the share of the wall time that the updates take (the same 
 and without updates); then the cost of one ``train.update``: one shared encoder against
 two, at batch 32 and 64, and at 1 and 2 torch threads.
 
-Kept short (about 40 s on 2 shared cores): 1,500 env steps, 1,000 updates.
+Kept short (about 20 s on 2 shared cores): 1,500 env steps, 1,000 updates.
 """
 
 from __future__ import annotations

@@ -107,7 +107,9 @@ class Camera:
 
     def strip(self, world: World) -> np.ndarray:
         """The camera's rows of the whole aisle with every person drawn as `frame` draws
-        them: RGB uint8 (frame_size, aisle columns, 3)."""
+        them: RGB uint8 (frame_size, aisle columns, 3). Its columns c0..c0+n-1 are the frame
+        taken with the footprint's left column at c0, except within a few pixels of an edge
+        that a person crosses (OpenCV clips anti-aliased shapes at the image border)."""
         img = self.background[self.row0:self.row0 + self.size].copy()
         p = world.people_positions()
         self._draw_people(img, world, p, np.arange(len(p)), self._line, x0=0.0)

@@ -45,14 +45,6 @@ LEVELS_PER_STEP = 2
 
 
 # --- the entropy field ----------------------------------------------------------------
-def render_strip(camera: Camera, world) -> np.ndarray:
-    """The camera's rows of the whole aisle with every person drawn as `Camera.frame` draws
-    them: RGB uint8 (frame_size, aisle columns, 3). Its columns c0..c0+n-1 are the frame
-    taken with the footprint's left column at c0, except within a few pixels of an edge
-    that a person crosses (OpenCV clips anti-aliased shapes at the image border)."""
-    return camera.strip(world)
-
-
 def window_entropies(g: np.ndarray, width: int) -> np.ndarray:
     """Entropy (bits) of the grey-level histogram of every window g[:, c:c+width], for
     c = 0 .. cols - width, from cumulative per-column histograms of the uint8 image g.
@@ -99,12 +91,12 @@ def frame_entropies(camera: Camera, world) -> np.ndarray:
     world's current state: what `reward.entropy(camera.frame(world))` gives with the robot
     placed so that the footprint's left column is c0.
 
-    The windows come from one strip (`render_strip`). Where a person's drawing reaches
+    The windows come from one strip (`Camera.strip`). Where a person's drawing reaches
     across a window's edge, the `EDGE_BAND` columns next to that edge are redrawn on a
     small canvas with the camera's own culling, centres and clipping (`_edge_bands`), and
     their histogram replaces the strip's there."""
     n = camera.size
-    g = gray(render_strip(camera, world))
+    g = gray(camera.strip(world))
     h, levels = _window_histograms(g, n)
     E = math.log2(n * n) - _xlog2x(n * n)[h].sum(axis=1) / (n * n)
     c0, right = _crossed_edges(camera, world, len(h))

@@ -49,6 +49,8 @@ export VIRTUAL_ENV := $(CURDIR)/$(VENV)
 # reach Jupyter kernels: ipykernel selects its inline backend only when MPLBACKEND is
 # unset, so Agg there would drop every figure from the notebook outputs.
 AGG := MPLBACKEND=Agg
+# ... and one exported by the caller's shell is not passed on either.
+unexport MPLBACKEND
 
 NOTEBOOKS := $(sort $(wildcard book/*.ipynb))
 

@@ -2,6 +2,10 @@
 
     python -m patrolbook train --seed 0 --out runs/seed0
     python -m patrolbook evaluate runs/seed0 --episodes 10 --seed 100000
+    python -m patrolbook train --env patrolbook/PatrolAisle-v1 --seed 0 --out runs/v1-seed0
+
+``train --env`` picks that patrol's defaults (``TrainConfig.for_env``); ``evaluate`` reads
+the patrol from the checkpoint and scores the run against that patrol's references.
 
 ``train`` prints one JSON line on stdout when done (the progress bar goes to stderr);
 ``evaluate`` prints one JSON object on stdout. Argument errors print usage and exit 2;
@@ -26,6 +30,8 @@ import json
 import os
 import sys
 
+from patrolbook import ENV_ID, ENV_ID_V1
+
 PLUGIN_MODULES = ("patrolbook.explain", "patrolbook.gradcam")
 
 
@@ -37,13 +43,15 @@ def _train_config(args):
         names = [name for name, _ in args.set]
         twice = next(n for n in names if names.count(n) > 1)
         raise ValueError(f"--set {twice}=... is given twice")
+    if "env_id" in overrides:
+        raise ValueError("the patrol is chosen with --env, not --set env_id=...")
     for flag, name, value in (("--seed", "seed", args.seed),
                               ("--total-steps", "total_steps", args.total_steps)):
         if name in overrides and value is not None:
             raise ValueError(f"{name} is set twice: by {flag} and by --set {name}=...")
         if value is not None:
             overrides[name] = value
-    return TrainConfig.from_dict(overrides)
+    return TrainConfig.for_env(args.env, **overrides)
 
 
 def _cmd_train(args) -> int:
@@ -96,16 +104,24 @@ def _cmd_evaluate(args) -> int:
     except ValueError as e:
         raise SystemExit(f"patrolbook evaluate: error: {e}") from None
     run_dir = Path(args.dir) if Path(args.dir).is_dir() else Path(args.dir).parent
-    cache = Path(args.baselines_cache) if args.baselines_cache else run_dir / "baselines.json"
     ac, cfg, env_cfg, step, finished = load_scored_run(args.dir, "evaluate")
+    physical = cfg.env_id == ENV_ID_V1
+    default = "references_v1.json" if physical else "baselines.json"
+    cache = Path(args.baselines_cache) if args.baselines_cache else run_dir / default
     check_output_file(cache, "--baselines-cache")
+    head = {"checkpoint": str(args.dir), "env_id": cfg.env_id, "train_seed": cfg.seed,
+            "step": step, "finished": finished}
+    if physical:  # the references write each finished seed to the cache as they go
+        from patrolbook.references import evaluate_physical
+        print(json.dumps({**head, **evaluate_physical(ac.actor, env_cfg, seeds, cache)}),
+              flush=True)
+        return 0
     base = read_baselines(cache, env_cfg, seeds)
     fresh = base is None
     if fresh:
         base = compute_baselines(env_cfg, seeds)
     result = evaluate_actor(ac.actor, env_cfg, seeds, baselines=base)
-    print(json.dumps({"checkpoint": str(args.dir), "train_seed": cfg.seed, "step": step,
-                      "finished": finished, **result}), flush=True)
+    print(json.dumps({**head, **result}), flush=True)
     if fresh:  # a side file: written after the result is out
         write_baselines(cache, env_cfg, seeds, base)
     return 0
@@ -145,6 +161,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("train", help="train a DDPG agent and write a checkpoint")
     p.add_argument("--seed", type=_nonneg_int, required=True, help="training seed (0..89)")
+    p.add_argument("--env", default=ENV_ID, choices=(ENV_ID, ENV_ID_V1),
+                   help=f"the patrol to train on, with its defaults (default: {ENV_ID})")
     p.add_argument("--out", required=True,
                    help="output directory (checkpoint.pt, curve.csv); if it already holds a "
                         "run, train refuses unless --overwrite; other files are not touched")
@@ -165,8 +183,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_nonneg_int, default=100_000,
                    help="first evaluation seed (>= 100000)")
     p.add_argument("--baselines-cache", default=None, metavar="JSON",
-                   help="cache of the baselines' returns (default: DIR/baselines.json); "
-                        "share one between runs of the same env config")
+                   help="cache of the baselines' returns (default: DIR/baselines.json, "
+                        "DIR/references_v1.json for a physical-patrol run); share one "
+                        "between runs of the same env config")
     p.set_defaults(func=_cmd_evaluate)
 
     for name in PLUGIN_MODULES:

@@ -73,9 +73,11 @@ def actor_policy(actor) -> Policy:
     """A trained actor without exploration noise: (obs, info) -> action (1,) float32."""
     import torch  # only this policy needs torch; the others are numpy
 
+    from patrolbook.nets import as_batch
+
     def policy(obs, info):
         with torch.no_grad():
-            return actor(torch.from_numpy(np.ascontiguousarray(obs))).numpy()[0]
+            return actor(as_batch(obs)).numpy()[0]
     return policy
 
 
@@ -97,8 +99,8 @@ def rollout(env: gym.Env, policy: Policy, seed: int, keep_frames: bool = False,
     frames = []
     done = False
     while not done:
-        if keep_frames:
-            frames.append(obs)
+        if keep_frames:  # the camera image (on v1, the dict observation's "image")
+            frames.append(obs["image"] if isinstance(obs, dict) else obs)
         if on_step is not None:
             on_step(env.unwrapped, obs)
         before = info

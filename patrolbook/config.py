@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from patrolbook import ENV_ID, ENV_ID_V1
 from patrolbook.seeds import MAX_TRAIN_SEED
 
 
@@ -180,6 +181,10 @@ class TrainConfig(FrozenConfig):
     ``FieldTypeError`` (a TypeError and a ValueError), one out of range ValueError, each
     naming the field."""
 
+    env_id: str = ENV_ID
+    """The patrol trained on: ``patrolbook/PatrolAisle-v0`` (memoryless) or ``-v1``
+    (physical: the nets take its image and speed, see ``nets.RailEncoder``). Stored in the
+    checkpoint with the rest of the config, so it is part of the run-cache key."""
     seed: int = 0
     """Seeds torch, numpy and the training episodes (``seed*1000 + k``). 0..89."""
     total_steps: int = 4_000
@@ -237,6 +242,13 @@ class TrainConfig(FrozenConfig):
     """torch intra-op threads during the run; a run is bit-identical only for the same
     count. ``python -m bench bench_train`` times an update at 1 and 2 threads."""
 
+    @classmethod
+    def for_env(cls, env_id: str = ENV_ID, **changes) -> "TrainConfig":
+        """The defaults for the patrol `env_id`, with `changes`: the class defaults on v0,
+        those updated by `PHYSICAL_DEFAULTS` on v1."""
+        base = PHYSICAL_DEFAULTS if env_id == ENV_ID_V1 else {}
+        return cls.from_dict({**base, "env_id": env_id, **changes})
+
     def _check_values(self) -> None:
         ints = dict(seed=0, total_steps=1, learning_starts=0, batch_size=1, update_every=1,
                     updates_per_round=0, buffer_capacity=1, c1=1, c2=1, hidden=1,
@@ -261,6 +273,9 @@ class TrainConfig(FrozenConfig):
         for name in ("lr_actor", "lr_critic", "reward_scale", "ou_theta", "ou_dt"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"TrainConfig.{name} must be positive, got {getattr(self, name)!r}")
+        if self.env_id not in (ENV_ID, ENV_ID_V1):
+            raise ValueError(f"TrainConfig.env_id must be {ENV_ID!r} or {ENV_ID_V1!r}, "
+                             f"got {self.env_id!r}")
         if self.deploy not in ("online", "target"):
             raise ValueError(f"TrainConfig.deploy must be 'online' or 'target', got {self.deploy!r}")
         if self.noise not in ("ou", "gaussian"):
@@ -270,6 +285,13 @@ class TrainConfig(FrozenConfig):
         if self.learning_starts >= self.total_steps:
             raise ValueError(f"TrainConfig.learning_starts ({self.learning_starts}) must be "
                              f"below total_steps ({self.total_steps})")
+
+
+PHYSICAL_DEFAULTS = dict(gamma=0.95, total_steps=8_000, learning_starts=1_000, batch_size=64,
+                         lr_actor=1e-3, lr_critic=1e-3, reward_scale=10.0, layer_norm=True,
+                         buffer_capacity=8_000)
+"""Where the physical patrol's defaults differ from the memoryless one's (measured in the
+book's chapter on DDPG for the physical patrol)."""
 
 
 # --- type checks shared by the configs ---------------------------------------------------

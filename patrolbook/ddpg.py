@@ -31,24 +31,31 @@ from patrolbook.nets import Actor, ActorCritic, Critic
 
 __all__ = [
     "Batch", "ReplayBuffer", "OUNoise", "GaussianNoise", "explore",
-    "critic_loss", "actor_loss", "soft_update",
+    "critic_loss", "q_of_policy", "actor_loss", "soft_update",
 ]
 
 
 # --------------------------------------------------------------------------- buffer
 @dataclass(frozen=True)
 class Batch:
-    """A sampled minibatch; ``obs``/``next_obs`` stay uint8 (the nets scale them)."""
+    """A sampled minibatch; ``obs``/``next_obs`` stay uint8 (the nets scale them).
 
-    obs: torch.Tensor         # (B,H,W,C) uint8
+    On the physical patrol an observation is a dict (``"image"`` (B,H,W,C) uint8,
+    ``"speed"`` (B,1) float32) and so are ``obs`` and ``next_obs``."""
+
+    obs: torch.Tensor | dict  # (B,H,W,C) uint8, or a dict of such tensors
     action: torch.Tensor      # (B,act_dim) float32
     reward: torch.Tensor      # (B,) float32
-    next_obs: torch.Tensor    # (B,H,W,C) uint8
+    next_obs: torch.Tensor | dict
     terminated: torch.Tensor  # (B,) float32, 1.0 = true terminal (no bootstrap)
 
 
 class ReplayBuffer:
     """Fixed-size FIFO of transitions, preallocated numpy arrays, uint8 images.
+
+    ``obs_shape`` is the shape of a uint8 image observation, or a gymnasium ``Dict`` space
+    (one array per key, in that key's dtype: PatrolAisle-v1's image and speed); ``obs`` and
+    ``next_obs`` are then dicts of arrays.
 
     Memory: ``2 * capacity * prod(obs_shape)`` bytes for ``obs`` and ``next_obs``
     (plus 9 bytes per transition for action, reward, terminated with ``act_dim=1``).
@@ -63,8 +70,8 @@ class ReplayBuffer:
         if capacity <= 0:
             raise ValueError(f"capacity must be positive, got {capacity}")
         self.capacity = int(capacity)
-        self.obs = np.zeros((capacity, *obs_shape), dtype=np.uint8)
-        self.next_obs = np.zeros((capacity, *obs_shape), dtype=np.uint8)
+        self.obs = _alloc(obs_shape, capacity)
+        self.next_obs = _alloc(obs_shape, capacity)
         self.action = np.zeros((capacity, act_dim), dtype=np.float32)
         self.reward = np.zeros((capacity,), dtype=np.float32)
         self.terminated = np.zeros((capacity,), dtype=np.float32)
@@ -76,17 +83,17 @@ class ReplayBuffer:
 
     @property
     def nbytes(self) -> int:
-        return sum(a.nbytes for a in (self.obs, self.next_obs, self.action,
+        return sum(a.nbytes for a in (*_arrays(self.obs), *_arrays(self.next_obs), self.action,
                                       self.reward, self.terminated))
 
     def add(self, obs, action, reward, next_obs, terminated) -> None:
         """Store one transition; ``terminated`` only (not truncated) stops bootstrapping."""
-        obs = np.asarray(obs)
-        if obs.dtype != np.uint8:
-            raise TypeError(f"obs must be uint8 images, got {obs.dtype}")
+        image = np.asarray(obs["image"] if isinstance(self.obs, dict) else obs)
+        if image.dtype != np.uint8:
+            raise TypeError(f"obs must be uint8 images, got {image.dtype}")
         i = self.ptr
-        self.obs[i] = obs
-        self.next_obs[i] = next_obs
+        _put(self.obs, i, obs)
+        _put(self.next_obs, i, next_obs)
         self.action[i] = np.asarray(action, dtype=np.float32).reshape(-1)
         self.reward[i] = float(reward)
         self.terminated[i] = float(bool(terminated))
@@ -99,12 +106,38 @@ class ReplayBuffer:
             raise ValueError("cannot sample from an empty ReplayBuffer")
         idx = rng.integers(0, self.size, size=batch_size)
         return Batch(
-            obs=torch.from_numpy(self.obs[idx]),
+            obs=_take(self.obs, idx),
             action=torch.from_numpy(self.action[idx]),
             reward=torch.from_numpy(self.reward[idx]),
-            next_obs=torch.from_numpy(self.next_obs[idx]),
+            next_obs=_take(self.next_obs, idx),
             terminated=torch.from_numpy(self.terminated[idx]),
         )
+
+
+def _alloc(space, capacity: int):
+    """Zeroed storage for `capacity` observations: an image shape gives a uint8 array, a
+    gymnasium Dict space a dict of arrays."""
+    if hasattr(space, "spaces"):
+        return {k: np.zeros((capacity, *s.shape), dtype=s.dtype) for k, s in space.spaces.items()}
+    return np.zeros((capacity, *getattr(space, "shape", space)), dtype=np.uint8)
+
+
+def _put(store, i: int, obs) -> None:
+    if isinstance(store, dict):
+        for k, a in store.items():
+            a[i] = obs[k]
+    else:
+        store[i] = obs
+
+
+def _take(store, idx):
+    if isinstance(store, dict):
+        return {k: torch.from_numpy(a[idx]) for k, a in store.items()}
+    return torch.from_numpy(store[idx])
+
+
+def _arrays(store) -> tuple:
+    return tuple(store.values()) if isinstance(store, dict) else (store,)
 
 
 # --------------------------------------------------------------------------- noise
@@ -182,7 +215,7 @@ def critic_loss(critic: Critic, actor_targ: Actor, critic_targ: Critic, batch: B
     ``info["features"]`` holds the critic's pooled features of ``s`` (detached), so a
     shared-encoder actor loss can reuse them.
     """
-    B = batch.obs.shape[0]
+    B = batch.action.shape[0]
     h = critic.encoder(batch.obs)
     q = critic.q_from_features(h, batch.action)                       # (B,1)
     r = batch.reward.reshape(B, 1).to(q.dtype)
@@ -191,12 +224,22 @@ def critic_loss(critic: Critic, actor_targ: Actor, critic_targ: Critic, batch: B
         if gamma == 0.0:
             backup = reward_scale * r
         else:
-            q_pi_targ = critic_targ(batch.next_obs, actor_targ(batch.next_obs))  # (B,1)
+            q_pi_targ = q_of_policy(actor_targ, critic_targ, batch.next_obs)   # (B,1)
             assert q_pi_targ.shape == (B, 1), q_pi_targ.shape
             backup = reward_scale * r + gamma * (1.0 - d) * q_pi_targ
     assert q.shape == (B, 1) and backup.shape == (B, 1), (q.shape, backup.shape)
     loss_q = ((q - backup) ** 2).mean()
     return loss_q, {"q": q.detach(), "backup": backup, "features": h.detach()}
+
+
+def q_of_policy(actor: Actor, critic: Critic, obs) -> torch.Tensor:
+    """``Q(s, mu(s))`` (B,1). With a shared encoder the features of ``s`` are computed once,
+    not once for the actor and again for the critic."""
+    enc = getattr(critic, "encoder", None)
+    if enc is None or getattr(actor, "encoder", None) is not enc:
+        return critic(obs, actor(obs))
+    h = critic.encoder(obs)
+    return critic.q_from_features(h, torch.tanh(actor.pre_tanh_from_features(h)))
 
 
 def actor_loss(actor: Actor, critic: Critic, obs: torch.Tensor, pre_tanh_penalty: float = 0.0,
@@ -220,7 +263,7 @@ def actor_loss(actor: Actor, critic: Critic, obs: torch.Tensor, pre_tanh_penalty
     else:
         u = actor.pre_tanh(obs)
     q_pi = critic.q_from_features(h_q, torch.tanh(u))                  # (B,1)
-    assert q_pi.shape == u.shape == (obs.shape[0], 1), (q_pi.shape, u.shape)
+    assert q_pi.shape == u.shape == (h_q.shape[0], 1), (q_pi.shape, u.shape)
     loss_pi = -q_pi.mean() + pre_tanh_penalty * (u ** 2).mean()
     return loss_pi, {"u": u.detach(), "q_pi": q_pi.detach()}
 

@@ -30,6 +30,7 @@ import torch
 from torch import nn
 
 from . import gradcam
+from . import ENV_ID
 from .baselines import actor_policy, make_env, rollout
 from .config import PatrolConfig
 from .env import action_to_speed
@@ -164,7 +165,10 @@ def _cmd_explain(args) -> int:
         seeds = eval_seeds(args.episodes, args.seed)
     except ValueError as e:
         raise SystemExit(f"patrolbook explain: error: {e}") from None
-    ac, _, env_cfg, _, finished = load_scored_run(args.dir, "explain")
+    ac, cfg, env_cfg, _, finished = load_scored_run(args.dir, "explain")
+    if cfg.env_id != ENV_ID:
+        raise SystemExit(f"patrolbook explain: error: {args.dir} is a run on {cfg.env_id}; "
+                         f"explain scores runs on {ENV_ID} only")
     if args.figures:
         check_output_dir(args.figures, "--figures")
     rec = record(ac.actor, seeds, env_cfg)

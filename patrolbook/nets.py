@@ -46,10 +46,13 @@ true gradient through the encoder.
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import nn
 
-__all__ = ["Encoder", "Actor", "Critic", "ActorCritic", "entropy_pool", "to_float_chw",
+from patrolbook import ENV_ID_V1
+
+__all__ = ["Encoder", "RailEncoder", "as_batch", "Actor", "Critic", "ActorCritic", "entropy_pool", "to_float_chw",
            "build_actor_critic"]
 
 def to_float_chw(obs: torch.Tensor) -> torch.Tensor:
@@ -100,6 +103,39 @@ def entropy_pool(maps: torch.Tensor) -> torch.Tensor:
     """
     m = maps.mean(dim=(2, 3))
     return torch.cat([m, -m * torch.log(m.clamp_min(1e-6))], dim=1)
+
+
+class RailEncoder(Encoder):
+    """The physical patrol's encoder: v0's convs, their pooled features, where along the
+    rail the features are, and the robot's speed.
+
+    Input: a dict with ``"image"`` (B,H,W,3) and ``"speed"`` (B,1) in m/s (PatrolAisle-v1's
+    observation). Output (B, 2 c2 + c2 * columns + 1): ``entropy_pool(A)``; then the
+    *column profile*, A averaged across the aisle and over `columns` equal bands along it
+    (4: bands of 1 m for the default 4 m footprint), so it still says how far along the
+    rail a feature is (a crowd at the leading edge differs from one that is leaving); then
+    the speed. The last conv and ``feature_maps`` are the parent's, so Grad-CAM hooks the
+    same module.
+    """
+
+    def __init__(self, c1: int = 16, c2: int = 32, columns: int = 4):
+        super().__init__(c1, c2)
+        self.columns = columns
+        self.out_dim = 2 * c2 + c2 * columns + 1
+
+    def forward(self, obs: dict) -> torch.Tensor:
+        maps = self.feature_maps(obs["image"])
+        profile = nn.functional.adaptive_avg_pool2d(maps, (1, self.columns)).flatten(1)
+        speed = obs["speed"].reshape(-1, 1).to(maps.dtype)
+        return torch.cat([entropy_pool(maps), profile, speed], dim=1)
+
+
+def as_batch(obs):
+    """One observation as a batch of one for the nets: an image array -> (1,H,W,3) tensor,
+    a dict of arrays (PatrolAisle-v1) -> a dict of (1, ...) tensors."""
+    if isinstance(obs, dict):
+        return {k: torch.from_numpy(np.ascontiguousarray(v)).unsqueeze(0) for k, v in obs.items()}
+    return torch.from_numpy(np.ascontiguousarray(obs))
 
 
 def mlp(in_dim: int, hidden: int, out_dim: int) -> nn.Sequential:
@@ -189,16 +225,16 @@ class ActorCritic(nn.Module):
 
 
 def build_actor_critic(cfg) -> ActorCritic:
-    """The actor and critic a ``TrainConfig`` describes (one shared encoder, or two)."""
-    kw = dict(c1=cfg.c1, c2=cfg.c2)
+    """The actor and critic a ``TrainConfig`` describes (one shared encoder, or two):
+    ``Encoder`` on the memoryless patrol, ``RailEncoder`` on the physical one."""
+    kind = RailEncoder if cfg.env_id == ENV_ID_V1 else Encoder
     ln = cfg.layer_norm
-    if cfg.shared_encoder:
-        enc = Encoder(**kw)
-        return ActorCritic(Actor(enc, hidden=cfg.hidden, last_layer_init=cfg.last_layer_init,
-                                 layer_norm=ln),
-                           Critic(enc, hidden=cfg.hidden, layer_norm=ln,
-                                  bilinear=cfg.bilinear_critic))
-    return ActorCritic(Actor(hidden=cfg.hidden, last_layer_init=cfg.last_layer_init,
-                             layer_norm=ln, **kw),
-                       Critic(hidden=cfg.hidden, layer_norm=ln, bilinear=cfg.bilinear_critic,
-                              **kw))
+
+    shared = kind(c1=cfg.c1, c2=cfg.c2) if cfg.shared_encoder else None
+
+    def encoder():  # built in the same order as before: the weights' seeds depend on it
+        return shared if shared is not None else kind(c1=cfg.c1, c2=cfg.c2)
+    return ActorCritic(Actor(encoder(), hidden=cfg.hidden,
+                             last_layer_init=cfg.last_layer_init, layer_norm=ln),
+                       Critic(encoder(), hidden=cfg.hidden, layer_norm=ln,
+                              bilinear=cfg.bilinear_critic))

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .baselines import (SPEED_GRID_STEP, Policy, best_constant_speed,
+from .baselines import (SPEED_GRID_STEP, Policy, actor_policy, best_constant_speed,
                         constant_policy, greedy_policy, make_env, random_policy, rollout,
                         speed_grid, speed_search)
 from .config import PatrolConfig
@@ -35,7 +35,7 @@ from .env import ENV_ID_V1, speed_to_action
 from .evaluate import normalized_score
 from .planner import DS, LEVELS_PER_STEP, optimal_plan, window_entropies
 from .reward import gray, oracle_speed
-from .seeds import EVAL_SEED0, TUNING_SEEDS
+from .seeds import EVAL_SEED0, TUNING_SEEDS, check_eval_seeds
 from .storage import atomic_write_text, source_digest
 
 POLICIES = ("optimum", "causal", "greedy", "const", "random")
@@ -147,6 +147,29 @@ def physical_references(cfg: PatrolConfig | None = None, seeds=range(EVAL_SEED0,
             "returns": returns, "mean": mean,
             "normalized": {p: normalized_score(mean[p], mean["const"], mean["optimum"])
                            for p in POLICIES}}
+
+
+def evaluate_physical(actor, cfg: PatrolConfig, seeds, cache: str | os.PathLike | None = None) -> dict:
+    """The noise-free actor on PatrolAisle-v1 and the references on the same episodes.
+
+    ``normalized_score`` is the actor's normalized score (0: the best constant speed, 1: the
+    hindsight optimum), ``greedy_score`` and ``causal_score`` those of the greedy policy and
+    the causal reference; returns are means over `seeds` (evaluation seeds only), and
+    ``agent_returns`` lists the actor's per seed."""
+    seeds = check_eval_seeds(seeds)
+    ref = physical_references(cfg, seeds, cache)
+    env = make_env(cfg, ENV_ID_V1)
+    actor.eval()
+    returns = [rollout(env, actor_policy(actor), s).ret for s in seeds]
+    r_agent = float(np.mean(returns))
+    mean = ref["mean"]
+    return {"episodes": len(seeds), "seeds": [seeds[0], seeds[-1]], "agent": r_agent,
+            "optimum": mean["optimum"], "causal": mean["causal"], "greedy": mean["greedy"],
+            "best_constant": mean["const"], "best_constant_speed": ref["const_speed"],
+            "random": mean["random"],
+            "normalized_score": normalized_score(r_agent, mean["const"], mean["optimum"]),
+            "greedy_score": ref["normalized"]["greedy"],
+            "causal_score": ref["normalized"]["causal"], "agent_returns": returns}
 
 
 def _returns(cfg: PatrolConfig, seed: int, v_const: float, v_cap: float) -> dict:

@@ -23,9 +23,11 @@ from __future__ import annotations
 import csv
 import hashlib
 import json
+import multiprocessing
 import os
 import shutil
 import sys
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -90,6 +92,30 @@ def train_cached(cfg: TrainConfig = TrainConfig(), env_cfg: PatrolConfig | None 
         _replay_progress(cfg, read_curve(final / "curve.csv"))
     ac, cfg_loaded, env_loaded, _ = load_checkpoint(final, cfg, env_cfg)
     return Run(ac, cfg_loaded, env_loaded, read_curve(final / "curve.csv"), final, trained)
+
+
+def train_many(cfgs, env_cfg: PatrolConfig | None = None, workers: int = 2) -> list[Run]:
+    """`train_cached` for each config, the runs not in the cache trained `workers` at a time,
+    each in its own process. A run's weights depend only on its config (the thread count is
+    `cfg.threads`), so they are the same as `train_cached`'s. No progress is shown, so the
+    output is the same whether the runs were trained or read from the cache."""
+    cfgs = list(cfgs)
+    env_cfg = env_cfg or PatrolConfig()
+    missing = [c for c in cfgs if _needs_training(c, env_cfg)]
+    if len(missing) > 1 and workers > 1:  # spawn: a forked torch can hang in its thread pool
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(min(workers, len(missing)), mp_context=ctx) as pool:
+            list(pool.map(_train_quietly, missing, [env_cfg] * len(missing)))
+    return [train_cached(c, env_cfg, progress=False) for c in cfgs]
+
+
+def _needs_training(cfg: TrainConfig, env_cfg: PatrolConfig) -> bool:
+    final = cache_dir() / f"seed{cfg.seed}-{run_key(cfg, env_cfg)}"
+    return not final.exists() or entry_damage(final) is not None
+
+
+def _train_quietly(cfg: TrainConfig, env_cfg: PatrolConfig) -> None:
+    train_cached(cfg, env_cfg, progress=False)
 
 
 _TMP = r"seed\d+-[0-9a-f]{16}\.tmp(\d+)"  # an entry in training; group 1: its pid

@@ -34,8 +34,7 @@ from patrolbook.checkpoint import save_checkpoint
 from patrolbook.config import PatrolConfig, TrainConfig
 from patrolbook.ddpg import (GaussianNoise, OUNoise, ReplayBuffer, actor_loss, critic_loss,
                              explore, make_target, soft_update)
-from patrolbook.env import ENV_ID
-from patrolbook.nets import Actor, ActorCritic, build_actor_critic
+from patrolbook.nets import Actor, ActorCritic, as_batch, build_actor_critic
 from patrolbook.seeds import train_seed, validation_seeds
 from patrolbook.storage import atomic_write_text, check_output_dir, remove_stale
 
@@ -152,12 +151,12 @@ def _train(cfg: TrainConfig, env_cfg: PatrolConfig, out_dir, bar) -> TrainResult
     rng = np.random.default_rng(cfg.seed)
 
     # --- environment, networks and their targets, optimizers, buffer, noise
-    env, val_env = gym.make(ENV_ID, config=env_cfg), gym.make(ENV_ID, config=env_cfg)
+    env, val_env = gym.make(cfg.env_id, config=env_cfg), gym.make(cfg.env_id, config=env_cfg)
     ac = build_actor_critic(cfg)
     actor = ac.actor
     targ = make_target(ac)
     opt_q, opt_pi = make_optimizers(cfg, ac)
-    buf = ReplayBuffer(env.observation_space.shape, cfg.buffer_capacity, act_dim=1)
+    buf = ReplayBuffer(env.observation_space, cfg.buffer_capacity, act_dim=1)
     noise = make_noise(cfg, rng)
     val_seeds = validation_seeds(cfg.val_episodes)
 
@@ -174,7 +173,7 @@ def _train(cfg: TrainConfig, env_cfg: PatrolConfig, out_dir, bar) -> TrainResult
         else:
             noise.sigma = noise_sigma(cfg, t)
             with torch.no_grad():
-                a = explore(actor(torch.from_numpy(obs)).numpy()[0], noise())
+                a = explore(actor(as_batch(obs)).numpy()[0], noise())
         # 2. step the environment
         obs2, r, terminated, truncated, info = env.step(a)
         # 3. store (s, a, r, s', d); d = terminated only: truncation still bootstraps

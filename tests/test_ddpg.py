@@ -8,7 +8,8 @@ import torch
 
 from patrolbook.ddpg import (Batch, GaussianNoise, OUNoise, ReplayBuffer, actor_loss,
                              critic_loss, explore, make_target, soft_update)
-from patrolbook.nets import Actor, ActorCritic, Critic, Encoder
+from patrolbook.config import TrainConfig
+from patrolbook.nets import Actor, ActorCritic, Critic, Encoder, build_actor_critic
 
 
 def small_ac(shared: bool, seed: int = 0) -> ActorCritic:
@@ -410,3 +411,34 @@ def test_ddpg_learns_contextual_bandit():
     with torch.no_grad():
         err = float((ac.actor(test_obs) - a_star).abs().max())
     assert err < 0.05, f"DDPG max |a - a*| = {err:.3f} after 2000 updates"
+
+
+@pytest.mark.parametrize("shared", [True, False])
+def test_q_of_policy_is_q_at_mu_with_one_encoder_pass_when_shared(shared):
+    from patrolbook.ddpg import q_of_policy
+    torch.manual_seed(0)
+    ac = build_actor_critic(TrainConfig(c1=4, c2=4, hidden=8, shared_encoder=shared))
+    obs = torch.randint(0, 256, (5, 16, 16, 3), dtype=torch.uint8)
+    passes = []
+    for enc in {id(m): m for m in (ac.actor.encoder, ac.critic.encoder)}.values():
+        enc.register_forward_hook(lambda *_: passes.append(1))
+    with torch.no_grad():
+        q = q_of_policy(ac.actor, ac.critic, obs)
+        n = len(passes)
+        expected = ac.critic(obs, ac.actor(obs))
+    assert q.shape == (5, 1) and torch.equal(q, expected)
+    assert n == (1 if shared else 2)
+
+
+def test_q_of_policy_takes_any_critic_of_obs_and_action():
+    from patrolbook.ddpg import q_of_policy
+
+    class Plain(torch.nn.Module):  # no encoder attribute: called as critic(obs, actor(obs))
+        def forward(self, obs, a):
+            return obs.float().mean(dim=(1, 2, 3)).reshape(-1, 1) + a
+
+    torch.manual_seed(0)
+    ac = build_actor_critic(TrainConfig(c1=4, c2=4, hidden=8))
+    obs = torch.randint(0, 256, (3, 8, 8, 3), dtype=torch.uint8)
+    with torch.no_grad():
+        assert torch.equal(q_of_policy(ac.actor, Plain(), obs), Plain()(obs, ac.actor(obs)))

@@ -41,7 +41,8 @@ def test_training_modules_cover_what_train_imports():
 
 def test_baselines_cache_key_covers_what_the_baselines_import():
     from patrolbook import evaluate
-    seen = _imported_from("baselines")
+    # nets comes in through actor_policy only, which no baseline runs
+    seen = _imported_from("baselines") - {"nets"}
     assert seen <= set(evaluate.BASELINE_MODULES), seen - set(evaluate.BASELINE_MODULES)
 
 
@@ -77,3 +78,17 @@ def test_second_call_loads_the_same_run_and_prints_the_same(tmp_path, monkeypatc
     postfix = lambda err: re.search(r"step/s, (.*)\]", last_line(err)).group(1)
     assert postfix(err1) == postfix(err2) and "val=" in postfix(err1)
     assert not list(tmp_path.glob("*.tmp*"))  # no half-written entries left behind
+
+
+def test_train_many_trains_in_workers_what_train_cached_would(tmp_path, monkeypatch, capfd):
+    monkeypatch.setenv("PATROLBOOK_CACHE", str(tmp_path))
+    cfgs = [TINY.replace(seed=s) for s in (0, 1)]
+    first = runs.train_many(cfgs, TINY_ENV, workers=2)
+    assert [r.cfg.seed for r in first] == [0, 1] and not any(r.trained for r in first)
+    assert capfd.readouterr().err == ""  # no progress bars, trained or cached
+    # the same weights as a run trained here, in this process
+    here = runs.train(cfgs[1], TINY_ENV, progress=False).ac
+    for k, v in here.state_dict().items():
+        assert torch.equal(v, first[1].ac.state_dict()[k]), k
+    again = runs.train_many(cfgs, TINY_ENV)
+    assert [r.dir for r in again] == [r.dir for r in first] and not any(r.trained for r in again)

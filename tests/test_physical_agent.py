@@ -1,0 +1,186 @@
+"""DDPG on the physical patrol (PatrolAisle-v1): dict observations through the buffer,
+the nets and the losses; the patrol recorded in the config, the checkpoint and the
+run-cache key; the command line choosing its defaults and scoring against the optimum."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from patrolbook import ENV_ID, ENV_ID_V1, references, runs
+from patrolbook.checkpoint import load_checkpoint, save_checkpoint
+from patrolbook.config import PHYSICAL_DEFAULTS, PatrolConfig, TrainConfig
+from patrolbook.ddpg import ReplayBuffer, critic_loss, make_target
+from patrolbook.nets import Encoder, RailEncoder, as_batch, build_actor_critic, entropy_pool
+from patrolbook.train import train
+
+TINY = dict(c1=4, c2=4, hidden=8, batch_size=8)
+SPACE = gym.spaces.Dict({"image": gym.spaces.Box(0, 255, (8, 8, 3), np.uint8),
+                         "speed": gym.spaces.Box(0.25, 2.0, (1,), np.float32)})
+
+
+def obs(k: int) -> dict:
+    return {"image": np.full((8, 8, 3), k, np.uint8), "speed": np.array([0.25 + k], np.float32)}
+
+
+# --- buffer -------------------------------------------------------------------------------
+def test_buffer_stores_each_key_in_its_own_dtype_and_samples_dicts():
+    buf = ReplayBuffer(SPACE, capacity=4)
+    assert buf.obs["image"].dtype == np.uint8 and buf.obs["speed"].dtype == np.float32
+    for k in range(6):  # wraps: slots hold k = 4, 5, 2, 3
+        buf.add(obs(k), [0.1 * k], float(k), obs(k + 1), False)
+    b = buf.sample(16, np.random.default_rng(0))
+    assert set(b.obs) == {"image", "speed"} and b.obs["image"].shape == (16, 8, 8, 3)
+    k = b.reward
+    torch.testing.assert_close(b.obs["image"][:, 0, 0, 0].float(), k)
+    torch.testing.assert_close(b.obs["speed"][:, 0], 0.25 + k)
+    torch.testing.assert_close(b.next_obs["speed"][:, 0], 1.25 + k)
+    assert set(k.tolist()) <= {2.0, 3.0, 4.0, 5.0}
+    assert buf.nbytes == 2 * 4 * (8 * 8 * 3 + 4) + 4 * (4 + 4 + 4)
+
+
+def test_buffer_refuses_float_images_in_a_dict():
+    buf = ReplayBuffer(SPACE, capacity=2)
+    bad = {"image": np.zeros((8, 8, 3), np.float32), "speed": np.zeros(1, np.float32)}
+    with pytest.raises(TypeError, match="uint8"):
+        buf.add(bad, [0.0], 0.0, bad, False)
+
+
+# --- encoder ------------------------------------------------------------------------------
+def test_rail_encoder_keeps_where_along_the_rail_and_the_speed():
+    torch.manual_seed(0)
+    enc = RailEncoder(c1=4, c2=4, columns=4)
+    left = torch.zeros(1, 16, 16, 3, dtype=torch.uint8)
+    left[:, :, :4] = 200  # a bright band at the left edge ...
+    right = torch.flip(left, dims=[2])  # ... and the same band at the right edge
+    v = torch.tensor([[1.5]])
+    h_l, h_r = enc({"image": left, "speed": v}), enc({"image": right, "speed": v})
+    assert h_l.shape == (1, enc.out_dim) == (1, 2 * 4 + 4 * 4 + 1)
+    pooled = 2 * 4
+    # same histogram, so the same pooled features; a different column profile
+    torch.testing.assert_close(h_l[:, :pooled], h_r[:, :pooled])
+    assert not torch.allclose(h_l[:, pooled:-1], h_r[:, pooled:-1])
+    assert h_l[0, -1] == 1.5
+    torch.testing.assert_close(h_l[:, :pooled], entropy_pool(enc.feature_maps(left)))
+
+
+def test_build_actor_critic_picks_the_encoder_from_the_patrol():
+    v0 = build_actor_critic(TrainConfig(**TINY))
+    v1 = build_actor_critic(TrainConfig(env_id=ENV_ID_V1, **TINY))
+    assert type(v0.actor.encoder) is Encoder and type(v1.actor.encoder) is RailEncoder
+    assert v1.shared_encoder and v1.actor.last_conv is v1.actor.encoder.relu2
+    two = build_actor_critic(TrainConfig(env_id=ENV_ID_V1, shared_encoder=False, **TINY))
+    assert type(two.critic.encoder) is RailEncoder and not two.shared_encoder
+
+
+def test_the_critic_bootstraps_through_the_target_nets_on_dict_observations():
+    torch.manual_seed(0)
+    ac = build_actor_critic(TrainConfig(env_id=ENV_ID_V1, c1=4, c2=4, hidden=8))
+    targ = make_target(ac)
+    with torch.no_grad():  # make the target differ from the online nets
+        for p in targ.parameters():
+            p.add_(0.1)
+    buf = ReplayBuffer(gym.make(ENV_ID_V1).observation_space, capacity=8)
+    rng = np.random.default_rng(0)
+    for k in range(8):
+        o = {"image": rng.integers(0, 256, (64, 64, 3), dtype=np.uint8),
+             "speed": np.array([0.25 + 0.2 * k], np.float32)}
+        buf.add(o, [0.1 * k - 0.4], -0.01 * k, o, False)
+    b = buf.sample(8, rng)
+    loss, info = critic_loss(ac.critic, targ.actor, targ.critic, b, gamma=0.9, reward_scale=100)
+    with torch.no_grad():
+        y = 100 * b.reward + 0.9 * targ.critic(b.next_obs, targ.actor(b.next_obs)).reshape(-1)
+    torch.testing.assert_close(info["backup"].reshape(-1), y)
+    assert loss.item() == pytest.approx(((info["q"].reshape(-1) - y) ** 2).mean().item(), rel=1e-6)
+
+
+def test_as_batch_makes_a_batch_of_one():
+    o = as_batch(obs(2))
+    assert o["image"].shape == (1, 8, 8, 3) and o["speed"].shape == (1, 1)
+    assert as_batch(np.zeros((8, 8, 3), np.uint8)).shape == (8, 8, 3)  # nets add the batch axis
+
+
+# --- config, checkpoint, cache key ----------------------------------------------------------
+def test_for_env_gives_each_patrol_its_defaults():
+    assert TrainConfig.for_env(ENV_ID) == TrainConfig()
+    v1 = TrainConfig.for_env(ENV_ID_V1, seed=2)
+    assert v1.env_id == ENV_ID_V1 and v1.seed == 2
+    assert all(getattr(v1, k) == v for k, v in PHYSICAL_DEFAULTS.items())
+    assert PHYSICAL_DEFAULTS["gamma"] > 0
+    with pytest.raises(ValueError, match="TrainConfig.env_id must be"):
+        TrainConfig(env_id="CartPole-v1")
+
+
+def test_a_v1_run_records_its_patrol_and_keys_its_cache_by_it(tmp_path):
+    cfg = TrainConfig.for_env(ENV_ID_V1, total_steps=30, learning_starts=20, val_episodes=0,
+                              **TINY)
+    env_cfg = PatrolConfig(horizon=20, frame_size=32)
+    res = train(cfg, env_cfg, out_dir=tmp_path, progress=False)
+    assert res.timing["updates"] == 10
+    ac, cfg2, _, step = load_checkpoint(tmp_path)
+    assert cfg2.env_id == ENV_ID_V1 and step == 30 and type(ac.actor.encoder) is RailEncoder
+    v0 = cfg.replace(env_id=ENV_ID)
+    assert runs.run_key(cfg, env_cfg) != runs.run_key(v0, env_cfg)
+
+
+# --- command line ----------------------------------------------------------------------------
+def test_train_env_v1_selects_the_physical_defaults(tmp_path):
+    out = tmp_path / "run"
+    r = subprocess.run([sys.executable, "-m", "patrolbook", "train", "--env", ENV_ID_V1,
+                        "--seed", "1", "--out", str(out), "--total-steps", "30",
+                        "--set", "learning_starts=20", "--set", "val_episodes=0",
+                        *[a for k, v in TINY.items() for a in ("--set", f"{k}={v}")],
+                        "--no-progress"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    _, cfg, _, _ = load_checkpoint(out)
+    assert cfg.env_id == ENV_ID_V1 and cfg.gamma == PHYSICAL_DEFAULTS["gamma"] and cfg.seed == 1
+
+
+def test_the_patrol_is_chosen_with_env_only(tmp_path):
+    from patrolbook.__main__ import main
+    with pytest.raises(SystemExit) as e:
+        main(["train", "--seed", "0", "--out", str(tmp_path / "run"),
+              "--set", f"env_id={ENV_ID_V1}"])
+    assert "chosen with --env" in str(e.value.code)
+    assert not (tmp_path / "run").exists()
+
+
+def test_evaluate_scores_a_v1_run_against_the_optimum_and_greedy(tmp_path, capsys, monkeypatch):
+    from patrolbook.__main__ import main
+    cfg = TrainConfig.for_env(ENV_ID_V1, total_steps=40, learning_starts=20, **TINY)
+    env_cfg = PatrolConfig(horizon=20, frame_size=32)
+    torch.manual_seed(0)
+    save_checkpoint(tmp_path / "checkpoint.pt", build_actor_critic(cfg), cfg, env_cfg, step=40)
+    seen = {}
+
+    def fake(cfg_, seeds, cache):  # the references are the planner's: tested in test_planner
+        seen.update(cfg=cfg_, seeds=list(seeds), cache=cache)
+        mean = dict(optimum=-0.5, causal=-1.0, greedy=-2.0, const=-4.5, random=-9.0)
+        return {"mean": mean, "const_speed": 0.5,
+                "normalized": {k: (m + 4.5) / 4.0 for k, m in mean.items()}}
+    monkeypatch.setattr(references, "physical_references", fake)
+    assert main(["evaluate", str(tmp_path), "--episodes", "2"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert seen["cfg"] == env_cfg and seen["seeds"] == [100_000, 100_001]
+    assert seen["cache"] == tmp_path / "references_v1.json"
+    assert out["env_id"] == ENV_ID_V1 and out["greedy_score"] == pytest.approx(0.625)
+    assert len(out["agent_returns"]) == 2
+    assert out["agent"] == pytest.approx(np.mean(out["agent_returns"]))
+    assert out["normalized_score"] == pytest.approx((out["agent"] + 4.5) / 4.0)
+
+
+def test_explain_refuses_a_v1_run_in_one_line(tmp_path):
+    from patrolbook.__main__ import main
+    cfg = TrainConfig.for_env(ENV_ID_V1, **TINY)
+    save_checkpoint(tmp_path / "checkpoint.pt", build_actor_critic(cfg), cfg, PatrolConfig(),
+                    step=cfg.total_steps)
+    with pytest.raises(SystemExit) as e:
+        main(["explain", str(tmp_path), "--episodes", "1"])
+    assert str(e.value.code) == (f"patrolbook explain: error: {tmp_path} is a run on {ENV_ID_V1}; "
+                                 f"explain scores runs on {ENV_ID} only")

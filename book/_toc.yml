@@ -10,4 +10,5 @@ chapters:
   - file: 06_gradcam
   - file: 07_full_training
   - file: 08_physical_patrol
+  - file: 09_physical_ddpg
   - file: bibliography

@@ -98,7 +98,9 @@ def train_many(cfgs, env_cfg: PatrolConfig | None = None, workers: int = 2) -> l
     """`train_cached` for each config, the runs not in the cache trained `workers` at a time,
     each in its own process. A run's weights depend only on its config (the thread count is
     `cfg.threads`), so they are the same as `train_cached`'s. No progress is shown, so the
-    output is the same whether the runs were trained or read from the cache."""
+    output is the same whether the runs were trained or read from the cache. The workers are
+    spawned: call it from a notebook or a script file (a script piped to `python -` cannot
+    be re-imported by them)."""
     cfgs = list(cfgs)
     env_cfg = env_cfg or PatrolConfig()
     missing = [c for c in cfgs if _needs_training(c, env_cfg)]

@@ -17,6 +17,10 @@ for the maps and metrics:
   speed change when that person is removed and the signed map's mass on them, its sign
   chosen so that a faithful map scores > 0. Also on the pre-tanh decision u, the quantity
   the map explains: where tanh saturates, removing one person barely moves the speed.
+
+On the physical patrol (`record(..., env_id=ENV_ID_V1)`) the actor takes each frame with
+the speed it observed; the maps explain the commanded speed, and a re-rendered frame keeps
+its frame's observed speed.
 """
 
 from __future__ import annotations
@@ -47,24 +51,40 @@ class Intervention:
 
 @dataclass
 class Record:
-    """Evaluation episodes, frame by frame, with the ground truth to judge maps by."""
+    """Evaluation episodes, frame by frame, with the ground truth to judge maps by.
+
+    On PatrolAisle-v1 the actor also observes its speed: `speed` holds it for every frame
+    (None on v0), and `inputs` pairs the two as the actor takes them."""
     frames: np.ndarray         # (N, H, W, 3) uint8
     masks: np.ndarray          # (N, H, W) bool people masks
     episode: np.ndarray        # (N,) seed of the episode each frame belongs to
     rollouts: list = field(default_factory=list)
     interventions: list[Intervention] = field(default_factory=list)
+    speed: np.ndarray | None = None    # (N,) float32 observed speed, m/s (v1 only)
+
+    def inputs(self, idx=slice(None), frames: np.ndarray | None = None):
+        """The actor's input for frames `idx`: the images, or on v1 a dict of the images and
+        their observed speeds. `frames` replaces the images (e.g. re-renders of those frames)."""
+        images = self.frames[idx] if frames is None else frames
+        if self.speed is None:
+            return images
+        return {"image": images, "speed": self.speed[idx].reshape(-1, 1)}
 
 
 def record(actor: nn.Module, seeds, cfg: PatrolConfig | None = None,
-           intervene_every: int = 4) -> Record:
-    """Drive `actor` through the evaluation episodes `seeds` and record the ground truth."""
+           intervene_every: int = 4, env_id: str = ENV_ID) -> Record:
+    """Drive `actor` through the evaluation episodes `seeds` of `env_id` and record the
+    ground truth."""
     seeds = check_eval_seeds(seeds)
     cfg = cfg or PatrolConfig()
-    env = make_env(cfg)
-    frames, masks, episode, interventions, rollouts = [], [], [], [], []
+    env = make_env(cfg, env_id)
+    frames, masks, episode, interventions, rollouts, speed = [], [], [], [], [], []
 
     def on_step(u, obs):
         t = len(frames)
+        if isinstance(obs, dict):
+            obs, v = obs["image"], obs["speed"][0]
+            speed.append(v)
         frames.append(obs)
         masks.append(u.people_mask())
         episode.append(seed)
@@ -78,16 +98,25 @@ def record(actor: nn.Module, seeds, cfg: PatrolConfig | None = None,
 
     for seed in seeds:
         rollouts.append(rollout(env, actor_policy(actor), seed, on_step=on_step))
-    return Record(np.stack(frames), np.stack(masks), np.array(episode), rollouts, interventions)
+    return Record(np.stack(frames), np.stack(masks), np.array(episode), rollouts, interventions,
+                  np.array(speed, np.float32) if speed else None)
 
 
-def speeds(actor: nn.Module, frames: np.ndarray, cfg: PatrolConfig, batch: int = 512) -> np.ndarray:
-    """The actor's speed in m/s for each frame (batched, no noise)."""
+def _batched(fn, inputs, batch: int) -> np.ndarray:
+    """`fn` (no grad) on `inputs` (images or a dict of rows), `batch` rows at a time."""
+    n = len(gradcam.image_of(inputs))
     out = []
     with torch.no_grad():
-        for i in range(0, len(frames), batch):
-            out.append(actor(torch.as_tensor(frames[i:i + batch])).numpy().reshape(-1))
-    return action_to_speed(np.concatenate(out), cfg) if out else np.zeros(0)
+        for i in range(0, n, batch):
+            rows = ({k: torch.as_tensor(v[i:i + batch]) for k, v in inputs.items()}
+                    if isinstance(inputs, dict) else torch.as_tensor(inputs[i:i + batch]))
+            out.append(fn(rows).numpy().reshape(-1))
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+def speeds(actor: nn.Module, inputs, cfg: PatrolConfig, batch: int = 512) -> np.ndarray:
+    """The speed in m/s the actor commands for each input (images, or v1's dict; no noise)."""
+    return action_to_speed(_batched(actor, inputs, batch), cfg)
 
 
 def parameter_layers_top_down(actor: nn.Module) -> list[str]:
@@ -95,26 +124,26 @@ def parameter_layers_top_down(actor: nn.Module) -> list[str]:
     return [n for n, m in actor.named_modules() if n and any(True for _ in m.parameters(False))][::-1]
 
 
-def pre_tanh(actor: nn.Module, frames: np.ndarray, batch: int = 512) -> np.ndarray:
-    """The actor's raw speed decision u for each frame (batched)."""
-    out = []
-    with torch.no_grad():
-        for i in range(0, len(frames), batch):
-            out.append(actor.pre_tanh(torch.as_tensor(frames[i:i + batch])).numpy().reshape(-1))
-    return np.concatenate(out) if out else np.zeros(0)
+def pre_tanh(actor: nn.Module, inputs, batch: int = 512) -> np.ndarray:
+    """The actor's raw speed decision u for each input (images, or v1's dict)."""
+    return _batched(actor.pre_tanh, inputs, batch)
 
 
 def intervention(actor: nn.Module, rec: Record, maps: np.ndarray, cfg: PatrolConfig,
                  on: str = "speed"):
     """Pool every (frame, person) pair: change on removal vs signed mass on the person.
 
-    `on="speed"` measures the change of the speed in m/s, `on="pre_tanh"` that of u."""
+    `on="speed"` measures the change of the commanded speed in m/s, `on="pre_tanh"` that of
+    u. On v1 a re-rendered frame keeps its frame's observed speed."""
     if not rec.interventions:
         return gradcam.intervention_corr(np.zeros(0), np.zeros(0))
-    out = {"speed": lambda f: speeds(actor, f, cfg), "pre_tanh": lambda f: pre_tanh(actor, f)}[on]
-    v = out(rec.frames[[iv.frame for iv in rec.interventions]])
-    v_without = out(np.concatenate([iv.without for iv in rec.interventions]))
-    delta = v_without - np.repeat(v, [len(iv.people) for iv in rec.interventions])
+    out = {"speed": lambda x: speeds(actor, x, cfg), "pre_tanh": lambda x: pre_tanh(actor, x)}[on]
+    idx = np.array([iv.frame for iv in rec.interventions])
+    n = [len(iv.people) for iv in rec.interventions]
+    v = out(rec.inputs(idx))
+    v_without = out(rec.inputs(np.repeat(idx, n),
+                               frames=np.concatenate([iv.without for iv in rec.interventions])))
+    delta = v_without - np.repeat(v, n)
     mass = np.concatenate([[maps[iv.frame][m].sum() for m in iv.masks] for iv in rec.interventions])
     return gradcam.intervention_corr(delta, mass)
 
@@ -123,13 +152,16 @@ def score(actor: nn.Module, rec: Record, cfg: PatrolConfig | None = None, seed: 
           sanity_frames: int = 200, sanity_draws: int = 5) -> dict:
     """All ground-truth metrics of the actor's Grad-CAM maps on the recorded episodes."""
     cfg = cfg or PatrolConfig()
-    maps = gradcam.gradcam(actor, None, rec.frames)
+    maps = gradcam.gradcam(actor, None, rec.inputs())
     ep = gradcam.energy_pointing(gradcam.slow_down(maps), rec.masks)
     with_people = np.flatnonzero(rec.masks.any(axis=(1, 2)))
+    if not len(with_people):
+        raise ValueError(f"none of the {len(rec.frames)} recorded frames shows a person: the maps "
+                         "cannot be scored against people; record more episodes")
     pick = with_people[np.linspace(0, len(with_people) - 1, min(sanity_frames, len(with_people)))
-                       .astype(int)] if len(with_people) else np.arange(0)
+                       .astype(int)]
     layers = parameter_layers_top_down(actor)
-    draws = [gradcam.sanity_randomization(actor, rec.frames[pick], layers, seed=seed + 1000 * k)
+    draws = [gradcam.sanity_randomization(actor, rec.inputs(pick), layers, seed=seed + 1000 * k)
              for k in range(sanity_draws)]  # independent random weights for each draw
     stage_means = np.mean([d.mean_rho for d in draws], axis=0)
     iv = intervention(actor, rec, maps, cfg)
@@ -166,14 +198,14 @@ def _cmd_explain(args) -> int:
     except ValueError as e:
         raise SystemExit(f"patrolbook explain: error: {e}") from None
     ac, cfg, env_cfg, _, finished = load_scored_run(args.dir, "explain")
-    if cfg.env_id != ENV_ID:
-        raise SystemExit(f"patrolbook explain: error: {args.dir} is a run on {cfg.env_id}; "
-                         f"explain scores runs on {ENV_ID} only")
     if args.figures:
         check_output_dir(args.figures, "--figures")
-    rec = record(ac.actor, seeds, env_cfg)
-    result = score(ac.actor, rec, env_cfg)
-    print(json.dumps({"checkpoint": str(args.dir), "seeds": [seeds[0], seeds[-1]],
+    rec = record(ac.actor, seeds, env_cfg, env_id=cfg.env_id)
+    try:
+        result = score(ac.actor, rec, env_cfg)
+    except ValueError as e:
+        raise SystemExit(f"patrolbook explain: error: {e}") from None
+    print(json.dumps({"checkpoint": str(args.dir), "env_id": cfg.env_id, "seeds": [seeds[0], seeds[-1]],
                       "finished": finished, **result}), flush=True)
     if args.figures:  # a side file: written after the result is out
         write_figures(ac.actor, rec, Path(args.figures))
@@ -187,7 +219,7 @@ def write_figures(actor: nn.Module, rec: Record, out: Path, n: int = 6) -> None:
     import matplotlib.pyplot as plt
     out.mkdir(parents=True, exist_ok=True)
     pick = np.argsort(-rec.masks.sum(axis=(1, 2)), kind="stable")[:n]
-    maps = gradcam.gradcam(actor, None, rec.frames[pick])
+    maps = gradcam.gradcam(actor, None, rec.inputs(pick))
     vmax = gradcam.shared_vmax(maps)
     fig, axes = plt.subplots(2, n, figsize=(2.2 * n, 4.6))
     for j, (frame, m) in enumerate(zip(rec.frames[pick], maps)):

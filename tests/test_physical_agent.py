@@ -175,12 +175,67 @@ def test_evaluate_scores_a_v1_run_against_the_optimum_and_greedy(tmp_path, capsy
     assert out["normalized_score"] == pytest.approx((out["agent"] + 4.5) / 4.0)
 
 
-def test_explain_refuses_a_v1_run_in_one_line(tmp_path):
+def _v1_actor(seed=0):
+    torch.manual_seed(seed)
+    return build_actor_critic(TrainConfig.for_env(ENV_ID_V1, **TINY)).actor.eval()
+
+
+def test_gradcam_of_a_v1_actor_explains_the_command_at_the_observed_speed():
+    from patrolbook import gradcam
+    actor = _v1_actor()
+    rng = np.random.default_rng(0)
+    obs = {"image": rng.integers(0, 256, (5, 16, 16, 3), dtype=np.uint8),
+           "speed": rng.uniform(0.25, 2.0, (5, 1)).astype(np.float32)}
+    whole = gradcam.gradcam_full(actor, None, obs)
+    chunked = gradcam.gradcam(actor, None, obs, batch_size=2)  # rows chunked key by key
+    np.testing.assert_allclose(chunked, whole.maps, atol=1e-6)
+    for b in range(5):  # by hand: the image alone, its speed held fixed in the target
+        speed = torch.as_tensor(obs["speed"][b:b + 1])
+        one = gradcam.gradcam(actor, None, obs["image"][b:b + 1],
+                              lambda x: actor.pre_tanh({"image": x, "speed": speed}))
+        np.testing.assert_allclose(one[0], whole.maps[b], atol=1e-6)
+    assert not np.allclose(whole.maps[0], gradcam.gradcam(
+        actor, None, {**obs, "speed": obs["speed"] + 1.0})[0])  # the speed enters the map
+    with pytest.raises(ValueError, match="one row per frame"):
+        gradcam.gradcam(actor, None, {**obs, "speed": obs["speed"][:3]})
+
+
+def test_record_on_v1_keeps_the_observed_speed_and_the_interventions_keep_it_too():
+    from patrolbook import explain, gradcam
+    from patrolbook.env import accelerate
+    env_cfg = PatrolConfig(horizon=12, frame_size=32)
+    actor = _v1_actor(1)
+    rec = explain.record(actor, [100_002], env_cfg, intervene_every=3, env_id=ENV_ID_V1)
+    ro = rec.rollouts[0]
+    assert rec.speed.dtype == np.float32 and rec.speed[0] == env_cfg.v_min
+    np.testing.assert_allclose(rec.speed[1:], ro.speeds[:-1], atol=1e-6)  # v observed = v' before
+    v_cmd = explain.speeds(actor, rec.inputs(), env_cfg)
+    np.testing.assert_allclose([accelerate(float(v), float(c), env_cfg) for v, c in zip(rec.speed, v_cmd)],
+                               ro.speeds, atol=1e-5)
+    inp = rec.inputs([0, 3])
+    assert set(inp) == {"image", "speed"} and inp["speed"].shape == (2, 1)
+    assert rec.interventions, "no person in view: pick another seed for this test"
+    maps = gradcam.gradcam(actor, None, rec.inputs())
+    res = explain.intervention(actor, rec, maps, env_cfg)
+    iv = rec.interventions[0]
+    speed = rec.speed[[iv.frame]].reshape(1, 1)
+    v_with = explain.speeds(actor, {"image": rec.frames[[iv.frame]], "speed": speed}, env_cfg)[0]
+    v_without = explain.speeds(actor, {"image": iv.without[:1], "speed": speed}, env_cfg)[0]
+    assert res.delta_speed[0] == pytest.approx(v_without - v_with, abs=1e-6)
+    assert res.n_pairs == sum(len(i.people) for i in rec.interventions)
+
+
+def test_explain_scores_a_v1_run(tmp_path, capsys):
     from patrolbook.__main__ import main
     cfg = TrainConfig.for_env(ENV_ID_V1, **TINY)
-    save_checkpoint(tmp_path / "checkpoint.pt", build_actor_critic(cfg), cfg, PatrolConfig(),
+    env_cfg = PatrolConfig(horizon=16, frame_size=32)
+    torch.manual_seed(0)
+    save_checkpoint(tmp_path / "checkpoint.pt", build_actor_critic(cfg), cfg, env_cfg,
                     step=cfg.total_steps)
-    with pytest.raises(SystemExit) as e:
-        main(["explain", str(tmp_path), "--episodes", "1"])
-    assert str(e.value.code) == (f"patrolbook explain: error: {tmp_path} is a run on {ENV_ID_V1}; "
-                                 f"explain scores runs on {ENV_ID} only")
+    with pytest.raises(SystemExit, match="none of the 16 recorded frames shows a person"):
+        main(["explain", str(tmp_path), "--episodes", "1", "--seed", "100000"])
+    assert main(["explain", str(tmp_path), "--episodes", "1", "--seed", "100002"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["env_id"] == ENV_ID_V1 and out["frames"] == 16
+    assert out["frames_used"] + out["frames_without_people"] + out["frames_with_zero_map"] == 16
+    assert np.isfinite(out["people_energy_ratio"]) and out["sanity_draws"] == 5

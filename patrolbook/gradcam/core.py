@@ -26,6 +26,7 @@ normalising each map to [0, 1] would hide saturation.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from collections.abc import Mapping
 from typing import Any, Callable
 
 import numpy as np
@@ -33,7 +34,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-__all__ = ["GradCAMResult", "gradcam", "gradcam_full", "speed_up", "slow_down", "model_input"]
+__all__ = ["GradCAMResult", "gradcam", "gradcam_full", "speed_up", "slow_down", "model_input",
+           "image_of"]
 
 
 # --------------------------------------------------------------------------- Grad-CAM core
@@ -83,10 +85,23 @@ def _model_device(model: nn.Module) -> torch.device:
     return torch.device("cpu")
 
 
-def model_input(model: nn.Module, frames: Any) -> torch.Tensor:
-    """``frames`` (numpy, torch or a nested sequence) as a tensor on ``model``'s device;
-    a tensor made under ``torch.inference_mode()`` is cloned so that autograd can use it."""
-    return _as_tensor(frames, _model_device(model))
+def model_input(model: nn.Module, frames: Any):
+    """``frames`` (numpy, torch or a nested sequence) as a tensor on ``model``'s device, or a
+    dict of such (an observation of PatrolAisle-v1) as a dict of tensors; a tensor made under
+    ``torch.inference_mode()`` is cloned so that autograd can use it."""
+    device = _model_device(model)
+    if isinstance(frames, Mapping):
+        return {k: _as_tensor(v, device) for k, v in frames.items()}
+    return _as_tensor(frames, device)
+
+
+def image_of(x):
+    """The (B,H,W,C) camera images of a model input: the input itself, or its ``"image"``."""
+    return x["image"] if isinstance(x, Mapping) else x
+
+
+def _rows(x, s: slice):
+    return {k: v[s] for k, v in x.items()} if isinstance(x, Mapping) else x[s]
 
 
 def _gradcam_chunk(model, layer, x, target, out_size):
@@ -118,7 +133,7 @@ def _gradcam_chunk(model, layer, x, target, out_size):
                            "is it part of the model's forward?")
     a = captured[0]
     t = torch.as_tensor(t)
-    bsz = x.shape[0]
+    bsz = image_of(x).shape[0]
     if t.numel() != bsz:
         raise ValueError(f"target must give one scalar per frame ((B,) or (B,1)); "
                          f"got shape {tuple(t.shape)} for B={bsz}")
@@ -144,7 +159,9 @@ def gradcam_full(model: nn.Module, layer: nn.Module | str | None, frames: Any,
         model: the network (e.g. ``patrolbook.nets.Actor``).
         layer: module to hook (its forward output is A, shape (B,K,h,w)), a submodule
             name, or ``None`` for ``model.last_conv``.
-        frames: (B,H,W,3) uint8 (or float) frames, numpy or torch, as the model takes them.
+        frames: (B,H,W,3) uint8 (or float) frames, numpy or torch, as the model takes them;
+            or a dict of batched arrays with the frames under ``"image"`` (PatrolAisle-v1's
+            observation: ``{"image": (B,H,W,3), "speed": (B,1)}``), chunked row by row.
         target: callable ``frames -> (B,)`` or ``(B,1)`` tensor, the scalar to explain;
             default ``model.pre_tanh`` (the speed decision before tanh). It must run the
             hooked layer exactly once.
@@ -167,19 +184,23 @@ def gradcam_full(model: nn.Module, layer: nn.Module | str | None, frames: Any,
         if not hasattr(model, "pre_tanh"):
             raise ValueError("target=None needs model.pre_tanh; pass target=callable")
         target = model.pre_tanh
-    x_all = _as_tensor(frames, _model_device(model))
-    if x_all.ndim != 4:
-        raise ValueError(f"frames must be batched (B,H,W,C), got shape {tuple(x_all.shape)}; "
+    x_all = model_input(model, frames)
+    images = image_of(x_all)
+    if images.ndim != 4:
+        raise ValueError(f"frames must be batched (B,H,W,C), got shape {tuple(images.shape)}; "
                          "for one frame use frames[None]")
+    if isinstance(x_all, Mapping) and any(v.shape[0] != images.shape[0] for v in x_all.values()):
+        raise ValueError("every entry of a dict input needs one row per frame, got "
+                         f"{ {k: tuple(v.shape) for k, v in x_all.items()} }")
     if out_size is None:
-        out_size = (int(x_all.shape[1]), int(x_all.shape[2]))
+        out_size = (int(images.shape[1]), int(images.shape[2]))
     modes = [(m, m.training) for m in model.modules()]
     outs: list[tuple[torch.Tensor, ...]] = []
     try:
         model.eval()
         with torch.enable_grad():
-            for s in range(0, x_all.shape[0], batch_size):
-                outs.append(_gradcam_chunk(model, layer, x_all[s:s + batch_size],
+            for s in range(0, images.shape[0], batch_size):
+                outs.append(_gradcam_chunk(model, layer, _rows(x_all, slice(s, s + batch_size)),
                                            target, out_size))
     finally:
         for m, was_training in modes:

@@ -206,6 +206,7 @@ def sanity_randomization(actor: nn.Module, frames, layers_top_down: Sequence[str
     correlation of the absolute signed maps at frame resolution. A faithful explanation
     changes when the weights do: the correlation should fall.
 
+    ``frames``: what the actor takes, as for :func:`~.core.gradcam` (images, or a dict).
     ``layer``: name of the hooked module (default: the copy's ``last_conv``).
     ``target``: name of the target method (default ``"pre_tanh"``).
     """
@@ -219,14 +220,15 @@ def sanity_randomization(actor: nn.Module, frames, layers_top_down: Sequence[str
         lay = model.get_submodule(layer) if layer is not None else None
         return gradcam(model, lay, frames, tgt, batch_size=batch_size)
 
-    ref = np.abs(maps_of(actor)).reshape(len(frames), -1)
+    ref = np.abs(maps_of(actor))
+    ref = ref.reshape(len(ref), -1)
     rnd = copy.deepcopy(actor)
     stages, mean_rho, rhos, n_nan = [], [], [], []
     done: list[str] = []
     for i, name in enumerate(layers_top_down):
         _reinit_module(rnd.get_submodule(name), seed + i)
         done.append(name)
-        cur = np.abs(maps_of(rnd)).reshape(len(frames), -1)
+        cur = np.abs(maps_of(rnd)).reshape(len(ref), -1)
         rho = np.array([spearman(a, b) if (np.ptp(a) > 0 and np.ptp(b) > 0) else np.nan
                         for a, b in zip(ref, cur)])
         finite = np.isfinite(rho)

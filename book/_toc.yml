@@ -11,4 +11,5 @@ chapters:
   - file: 07_full_training
   - file: 08_physical_patrol
   - file: 09_physical_ddpg
+  - file: 10_physical_explanation
   - file: bibliography

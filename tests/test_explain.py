@@ -61,7 +61,7 @@ def test_intervention_pairs_match_a_direct_computation(rec_and_actor):
     iv = rec.interventions[0]
     v0 = speeds(actor, rec.frames[iv.frame][None], CFG)[0]
     v1 = speeds(actor, iv.without[:1], CFG)[0]
-    assert res.delta_speed[0] == pytest.approx(v1 - v0, abs=1e-6)
+    assert res.delta[0] == pytest.approx(v1 - v0, abs=1e-6)
     assert res.signed_mass[0] == pytest.approx(maps[iv.frame][iv.masks[0]].sum(), rel=1e-6)
     assert res.n_pairs == sum(len(i.people) for i in rec.interventions)
 
@@ -81,7 +81,7 @@ def test_score_reports_every_metric_and_the_counts(rec_and_actor):
     maps = gradcam.gradcam(actor, None, rec.frames)
     for key, on in (("intervention_rank_corr", "speed"), ("intervention_rank_corr_pre_tanh", "pre_tanh")):
         pairs = intervention(actor, rec, maps, CFG, on=on)
-        assert s[key] == pytest.approx(gradcam.spearman(pairs.delta_speed, -pairs.signed_mass))
+        assert s[key] == pytest.approx(gradcam.spearman(pairs.delta, -pairs.signed_mass))
     assert s["intervention_pairs"] == sum(len(iv.people) for iv in rec.interventions) > 0
 
 
@@ -115,10 +115,10 @@ def test_intervention_ranks_people_by_their_known_effect():
     for on in ("speed", "pre_tanh"):
         r = intervention(actor, rec, maps, CFG, on=on)
         assert r.n_pairs == 5 and r.rho == pytest.approx(1.0)
-        assert (r.delta_speed > 0).all() and (r.signed_mass < 0).all()
+        assert (r.delta > 0).all() and (r.signed_mass < 0).all()
     # removing a person raises u by exactly their brightness sum / (64 pixels x 255)
     u = intervention(actor, rec, maps, CFG, on="pre_tanh")
-    np.testing.assert_allclose(u.delta_speed, np.array([200, 800, 300, 360, 250]) / 64 / 255,
+    np.testing.assert_allclose(u.delta, np.array([200, 800, 300, 360, 250]) / 64 / 255,
                                rtol=1e-5)
     # an anti-faithful map (the signs flipped) scores -1
     assert intervention(actor, rec, -maps, CFG).rho == pytest.approx(-1.0)

@@ -244,37 +244,39 @@ def sanity_randomization(actor: nn.Module, frames, layers_top_down: Sequence[str
 
 @dataclass
 class InterventionResult:
-    """Pooled rank correlation of Δspeed with −(signed mass), over (frame, person) pairs.
+    """Pooled rank correlation of Δ (the output's change) with −(signed mass), over
+    (frame, person) pairs.
 
-    rho: Spearman(delta_speed, -signed_mass); > 0 means the map ranks people like their
+    rho: Spearman(delta, -signed_mass); > 0 means the map ranks people like their
         causal effect on the speed (faithful), NaN if either side is constant.
     n_pairs: number of (frame, person) pairs pooled.
-    delta_speed, signed_mass: the pooled samples (for plots).
+    delta, signed_mass: the pooled samples (for plots).
     """
 
     rho: float
     n_pairs: int
-    delta_speed: np.ndarray = field(repr=False)
+    delta: np.ndarray = field(repr=False)
     signed_mass: np.ndarray = field(repr=False)
 
 
-def intervention_corr(delta_speed, signed_mass) -> InterventionResult:
+def intervention_corr(delta, signed_mass) -> InterventionResult:
     """Rank agreement between the effect of removing a person and the map's verdict.
 
     Args:
-        delta_speed: (n,) ``speed(frame without person) - speed(frame)`` per pair.
+        delta: (n,) ``out(frame without person) - out(frame)`` per pair, ``out`` the
+            output explained: the speed in m/s, or the pre-tanh decision u.
         signed_mass: (n,) sum of the *signed* map over that person's mask.
 
     Sign convention: removing a person who slows the robot raises the speed (Δ > 0), and
-    such a person carries negative signed mass. We correlate Δspeed with −(signed mass),
+    such a person carries negative signed mass. We correlate Δ with −(signed mass),
     so a faithful map gives a positive correlation.
     """
-    d = np.asarray(delta_speed, dtype=np.float64).ravel()
+    d = np.asarray(delta, dtype=np.float64).ravel()
     m = np.asarray(signed_mass, dtype=np.float64).ravel()
     if d.shape != m.shape:
-        raise ValueError(f"delta_speed {d.shape} and signed_mass {m.shape} must match")
+        raise ValueError(f"delta {d.shape} and signed_mass {m.shape} must match")
     return InterventionResult(rho=spearman(d, -m), n_pairs=int(d.size),
-                              delta_speed=d, signed_mass=m)
+                              delta=d, signed_mass=m)
 
 
 def _outputs(model, frames, output_fn) -> np.ndarray:

@@ -113,7 +113,8 @@ class RailEncoder(Encoder):
     observation). Output (B, 2 c2 + c2 * columns + 1): ``entropy_pool(A)``; then the
     *column profile*, A averaged across the aisle and over `columns` equal bands along it
     (4: bands of 1 m for the default 4 m footprint), so it still says how far along the
-    rail a feature is (a crowd at the leading edge differs from one that is leaving); then
+    rail a feature is (a crowd at an edge of the frame differs from one in its middle; which
+    edge leads, the observation does not say); then
     the speed. The last conv and ``feature_maps`` are the parent's, so Grad-CAM hooks the
     same module.
     """

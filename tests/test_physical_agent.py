@@ -122,7 +122,8 @@ def test_a_v1_run_records_its_patrol_and_keys_its_cache_by_it(tmp_path):
                               **TINY)
     env_cfg = PatrolConfig(horizon=20, frame_size=32)
     res = train(cfg, env_cfg, out_dir=tmp_path, progress=False)
-    assert res.timing["updates"] == 10
+    assert cfg.update_every == PHYSICAL_DEFAULTS["update_every"] == 2
+    assert res.timing["updates"] == 5  # steps 20..29, one update every second step
     ac, cfg2, _, step = load_checkpoint(tmp_path)
     assert cfg2.env_id == ENV_ID_V1 and step == 30 and type(ac.actor.encoder) is RailEncoder
     v0 = cfg.replace(env_id=ENV_ID)
@@ -221,7 +222,7 @@ def test_record_on_v1_keeps_the_observed_speed_and_the_interventions_keep_it_too
     speed = rec.speed[[iv.frame]].reshape(1, 1)
     v_with = explain.speeds(actor, {"image": rec.frames[[iv.frame]], "speed": speed}, env_cfg)[0]
     v_without = explain.speeds(actor, {"image": iv.without[:1], "speed": speed}, env_cfg)[0]
-    assert res.delta_speed[0] == pytest.approx(v_without - v_with, abs=1e-6)
+    assert res.delta[0] == pytest.approx(v_without - v_with, abs=1e-6)
     assert res.n_pairs == sum(len(i.people) for i in rec.interventions)
 
 

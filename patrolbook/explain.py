@@ -102,21 +102,20 @@ def record(actor: nn.Module, seeds, cfg: PatrolConfig | None = None,
                   np.array(speed, np.float32) if speed else None)
 
 
-def _batched(fn, inputs, batch: int) -> np.ndarray:
+def _batched(actor: nn.Module, fn, inputs, batch: int) -> np.ndarray:
     """`fn` (no grad) on `inputs` (images or a dict of rows), `batch` rows at a time."""
     n = len(gradcam.image_of(inputs))
     out = []
     with torch.no_grad():
         for i in range(0, n, batch):
-            rows = ({k: torch.as_tensor(v[i:i + batch]) for k, v in inputs.items()}
-                    if isinstance(inputs, dict) else torch.as_tensor(inputs[i:i + batch]))
+            rows = gradcam.model_input(actor, gradcam.rows_of(inputs, slice(i, i + batch)))
             out.append(fn(rows).numpy().reshape(-1))
     return np.concatenate(out) if out else np.zeros(0)
 
 
 def speeds(actor: nn.Module, inputs, cfg: PatrolConfig, batch: int = 512) -> np.ndarray:
     """The speed in m/s the actor commands for each input (images, or v1's dict; no noise)."""
-    return action_to_speed(_batched(actor, inputs, batch), cfg)
+    return action_to_speed(_batched(actor, actor, inputs, batch), cfg)
 
 
 def parameter_layers_top_down(actor: nn.Module) -> list[str]:
@@ -126,7 +125,7 @@ def parameter_layers_top_down(actor: nn.Module) -> list[str]:
 
 def pre_tanh(actor: nn.Module, inputs, batch: int = 512) -> np.ndarray:
     """The actor's raw speed decision u for each input (images, or v1's dict)."""
-    return _batched(actor.pre_tanh, inputs, batch)
+    return _batched(actor, actor.pre_tanh, inputs, batch)
 
 
 def intervention(actor: nn.Module, rec: Record, maps: np.ndarray, cfg: PatrolConfig,

@@ -35,7 +35,7 @@ import torch.nn.functional as F
 from torch import nn
 
 __all__ = ["GradCAMResult", "gradcam", "gradcam_full", "speed_up", "slow_down", "model_input",
-           "image_of"]
+           "image_of", "rows_of"]
 
 
 # --------------------------------------------------------------------------- Grad-CAM core
@@ -100,7 +100,8 @@ def image_of(x):
     return x["image"] if isinstance(x, Mapping) else x
 
 
-def _rows(x, s: slice):
+def rows_of(x, s: slice):
+    """Rows `s` of a model input: of the images, or of every entry of a dict."""
     return {k: v[s] for k, v in x.items()} if isinstance(x, Mapping) else x[s]
 
 
@@ -200,7 +201,7 @@ def gradcam_full(model: nn.Module, layer: nn.Module | str | None, frames: Any,
         model.eval()
         with torch.enable_grad():
             for s in range(0, images.shape[0], batch_size):
-                outs.append(_gradcam_chunk(model, layer, _rows(x_all, slice(s, s + batch_size)),
+                outs.append(_gradcam_chunk(model, layer, rows_of(x_all, slice(s, s + batch_size)),
                                            target, out_size))
     finally:
         for m, was_training in modes:

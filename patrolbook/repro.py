@@ -29,7 +29,8 @@ from importlib import metadata
 import numpy as np
 import torch
 
-__all__ = ["PINNING_ENV", "setup", "cpu_code_path", "report", "missing_pinning_env"]
+__all__ = ["PINNING_ENV", "setup", "cpu_code_path", "report", "missing_pinning_env",
+           "outputs_cpu_mismatch"]
 
 #: Environment variables the Makefile exports, with the value each one must have.
 #: ``None`` means "must be set, any value" (thread counts may be tuned in the Makefile).
@@ -68,6 +69,24 @@ def _default_threads() -> int:
     return n
 
 
+def outputs_cpu_mismatch() -> str | None:
+    """Why this CPU is not of the kind the committed outputs were computed on (an x86-64
+    CPU with AVX-512, run on its AVX2 code path), or None if it is."""
+    if platform.machine().lower() not in ("x86_64", "amd64"):
+        return f"this CPU is {platform.machine()}, not x86-64"
+    if not _cpu_features().get("AVX512F", False):
+        return "this CPU has no AVX-512"
+    return None
+
+
+def _cpu_features() -> dict:
+    try:
+        from numpy._core._multiarray_umath import __cpu_features__
+    except ImportError:  # numpy < 2
+        from numpy.core._multiarray_umath import __cpu_features__
+    return __cpu_features__
+
+
 def setup(seed: int, threads: int | None = None) -> np.random.Generator:
     """Seed Python, numpy and torch; fix torch's thread counts; make torch deterministic.
 
@@ -99,6 +118,17 @@ def setup(seed: int, threads: int | None = None) -> np.random.Generator:
             stacklevel=2,
         )
 
+    why = outputs_cpu_mismatch()
+    if why:
+        warnings.warn(
+            f"patrolbook.repro: {why}. The book's outputs were computed on an x86-64 CPU "
+            "with AVX-512; on other CPUs the trained agents, and the numbers that follow from "
+            "them, can differ from the book's (on an AMD EPYC with AVX2 only, they did). See "
+            "README.md, 'Why the Makefile pins the CPU code path'.",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+
     n = _default_threads() if threads is None else int(threads)
     if n < 1:
         raise ValueError(f"threads must be a positive integer, got {n}")
@@ -119,10 +149,7 @@ def setup(seed: int, threads: int | None = None) -> np.random.Generator:
 
 def cpu_code_path() -> dict:
     """Which SIMD code paths torch and numpy use in this process, and the thread counts."""
-    try:
-        from numpy._core._multiarray_umath import __cpu_features__ as feats
-    except ImportError:  # numpy < 2
-        from numpy.core._multiarray_umath import __cpu_features__ as feats
+    feats = _cpu_features()
     return {
         "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "numpy_X86_V4": bool(feats.get("X86_V4", False)),

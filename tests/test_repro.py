@@ -124,3 +124,22 @@ def test_report_prints_versions_and_code_path(capsys):
                 "torch_cpu_capability", "numpy_X86_V4", "torch_threads"):
         assert key in out
     assert os.getcwd() not in out  # no absolute paths in notebook outputs
+
+
+def test_setup_warns_on_a_cpu_unlike_the_outputs_one(monkeypatch, restore_torch_state):
+    monkeypatch.setattr(repro, "_cpu_features", lambda: {"AVX2": True, "AVX512F": False})
+    assert repro.outputs_cpu_mismatch() == "this CPU has no AVX-512"
+    with pytest.warns(RuntimeWarning, match="no AVX-512.*can differ from the book"):
+        repro.setup(seed=0)
+    monkeypatch.setattr(repro.platform, "machine", lambda: "aarch64")
+    assert "aarch64" in repro.outputs_cpu_mismatch()
+
+
+def test_setup_is_silent_about_the_cpu_on_the_outputs_kind(monkeypatch, restore_torch_state):
+    monkeypatch.setattr(repro, "_cpu_features", lambda: {"AVX2": True, "AVX512F": True})
+    monkeypatch.setattr(repro.platform, "machine", lambda: "x86_64")
+    assert repro.outputs_cpu_mismatch() is None
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        repro.setup(seed=0)
+    assert not [w for w in seen if "AVX-512" in str(w.message)]

@@ -46,19 +46,12 @@ def one_line(stderr: str) -> str:
     return lines[0]
 
 
-def _sigint_as_at_a_terminal():
-    # Ctrl-C at a terminal reaches a process whose SIGINT is not ignored. A test runner started
-    # in the background of a shell script has SIGINT ignored, and a child would inherit that.
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-
 class Running:
     """`python -m patrolbook ARGS` in the background, its stderr collected as it comes."""
 
     def __init__(self, *args):
         self.p = subprocess.Popen([sys.executable, "-m", "patrolbook", *map(str, args)],
-                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                  preexec_fn=_sigint_as_at_a_terminal)
+                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.err = ""
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()

@@ -96,9 +96,7 @@ runs.train_cached(TrainConfig(total_steps=20000, learning_starts=19990, c1=4, c2
 def _interrupted_training(cache, sig):
     p = subprocess.Popen([sys.executable, "-c", _SCRIPT], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE,
-                         env={**os.environ, "PATROLBOOK_CACHE": str(cache)},
-                         # SIGINT as at a terminal, even if this runner inherited it ignored
-                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+                         env={**os.environ, "PATROLBOOK_CACHE": str(cache)})
     t0 = time.monotonic()
     while not list(cache.glob("*.tmp*/checkpoint.pt")):  # an entry is being written
         assert p.poll() is None, p.stderr.read()

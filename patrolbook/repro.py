@@ -15,7 +15,9 @@ exports, *before* torch or numpy is imported::
 
 These variables only work if they are set before the process starts, so this module can
 check them but cannot set them. :func:`setup` warns when they are missing (for example,
-a notebook opened outside ``make lab``).
+a notebook opened outside ``make lab``). They fix the instruction set, not the BLAS kernels
+OpenBLAS and MKL pick by CPU model, so the promise is bit-for-bit on the kind of CPU the
+outputs were computed on (:data:`OUTPUTS_CPU`); :func:`setup` warns on any other.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ import numpy as np
 import torch
 
 __all__ = ["PINNING_ENV", "setup", "cpu_code_path", "report", "missing_pinning_env",
-           "outputs_cpu_mismatch"]
+           "outputs_cpu_mismatch", "cpu_kind", "OUTPUTS_CPU"]
 
 #: Environment variables the Makefile exports, with the value each one must have.
 #: ``None`` means "must be set, any value" (thread counts may be tuned in the Makefile).
@@ -69,14 +71,41 @@ def _default_threads() -> int:
     return n
 
 
+#: The kind of CPU the committed outputs were computed on: what decides which SIMD and BLAS
+#: kernels run, and so the last bits of every result.
+OUTPUTS_CPU: dict = {"machine": "x86_64", "vendor": "AuthenticAMD", "AVX512F": False}
+
+
+def cpu_kind() -> dict:
+    """This CPU's machine, vendor and AVX-512 flag, keyed as :data:`OUTPUTS_CPU`."""
+    machine = platform.machine().lower()
+    return {"machine": "x86_64" if machine == "amd64" else machine,
+            "vendor": _cpu_vendor(),
+            "AVX512F": bool(_cpu_features().get("AVX512F", False))}
+
+
 def outputs_cpu_mismatch() -> str | None:
-    """Why this CPU is not of the kind the committed outputs were computed on (an x86-64
-    CPU with AVX-512, run on its AVX2 code path), or None if it is."""
-    if platform.machine().lower() not in ("x86_64", "amd64"):
-        return f"this CPU is {platform.machine()}, not x86-64"
-    if not _cpu_features().get("AVX512F", False):
-        return "this CPU has no AVX-512"
+    """Why this CPU is not of the kind the committed outputs were computed on
+    (:data:`OUTPUTS_CPU`), or None if it is."""
+    kind = cpu_kind()
+    if kind["machine"] != OUTPUTS_CPU["machine"]:
+        return f"this CPU is {kind['machine']}, not x86-64"
+    if kind["AVX512F"] != OUTPUTS_CPU["AVX512F"]:
+        return "this CPU has AVX-512" if kind["AVX512F"] else "this CPU has no AVX-512"
+    if kind["vendor"] != OUTPUTS_CPU["vendor"]:
+        return f"this CPU's vendor is {kind['vendor']}, not {OUTPUTS_CPU['vendor']}"
     return None
+
+
+def _cpu_vendor() -> str:
+    try:  # Linux; the Makefile's CPU pins are for Linux x86-64
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("vendor_id"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
 
 
 def _cpu_features() -> dict:
@@ -121,9 +150,10 @@ def setup(seed: int, threads: int | None = None) -> np.random.Generator:
     why = outputs_cpu_mismatch()
     if why:
         warnings.warn(
-            f"patrolbook.repro: {why}. The book's outputs were computed on an x86-64 CPU "
-            "with AVX-512; on other CPUs the trained agents, and the numbers that follow from "
-            "them, can differ from the book's (on an AMD EPYC with AVX2 only, they did). See "
+            f"patrolbook.repro: {why}. The book's outputs were computed on an x86-64 AMD CPU "
+            "with AVX2 and no AVX-512; on other CPUs the trained agents, and the numbers that "
+            "follow from them, can differ from the book's (on an x86-64 CPU with "
+            "AVX-512, they did). See "
             "README.md, 'Why the Makefile pins the CPU code path'.",
             RuntimeWarning,
             stacklevel=2,

@@ -33,6 +33,7 @@ from pathlib import Path
 
 import torch
 
+from . import repro
 from .config import PatrolConfig
 from .nets import ActorCritic
 from .storage import atomic_write_text, file_digest, remove_stale, source_digest
@@ -56,6 +57,8 @@ def run_key(cfg: TrainConfig, env_cfg: PatrolConfig) -> str:
     h.update(json.dumps([cfg.to_dict(), env_cfg.to_dict()], sort_keys=True).encode())
     # the thread count that shapes the weights is cfg.threads, already in the config
     h.update(f"{torch.__version__} {torch.backends.cpu.get_cpu_capability()}".encode())
+    # the same code path on another kind of CPU trains different weights (README)
+    h.update(json.dumps(repro.cpu_kind(), sort_keys=True).encode())
     return h.hexdigest()[:16]
 
 

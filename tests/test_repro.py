@@ -10,6 +10,7 @@ either way.
 from __future__ import annotations
 
 import os
+import re
 import random
 import warnings
 
@@ -126,20 +127,44 @@ def test_report_prints_versions_and_code_path(capsys):
     assert os.getcwd() not in out  # no absolute paths in notebook outputs
 
 
-def test_setup_warns_on_a_cpu_unlike_the_outputs_one(monkeypatch, restore_torch_state):
-    monkeypatch.setattr(repro, "_cpu_features", lambda: {"AVX2": True, "AVX512F": False})
-    assert repro.outputs_cpu_mismatch() == "this CPU has no AVX-512"
-    with pytest.warns(RuntimeWarning, match="no AVX-512.*can differ from the book"):
+def _pretend_cpu(monkeypatch, machine="x86_64", vendor="AuthenticAMD", avx512=False):
+    monkeypatch.setattr(repro.platform, "machine", lambda: machine)
+    monkeypatch.setattr(repro, "_cpu_vendor", lambda: vendor)
+    monkeypatch.setattr(repro, "_cpu_features", lambda: {"AVX2": True, "AVX512F": avx512})
+
+
+@pytest.mark.parametrize("kind, why", [
+    ({"avx512": True}, "this CPU has AVX-512"),
+    ({"vendor": "GenuineIntel"}, "this CPU's vendor is GenuineIntel, not AuthenticAMD"),
+    ({"machine": "aarch64"}, "this CPU is aarch64, not x86-64"),
+])
+def test_setup_warns_on_a_cpu_unlike_the_outputs_one(monkeypatch, restore_torch_state, kind, why):
+    _pretend_cpu(monkeypatch, **kind)
+    assert repro.outputs_cpu_mismatch() == why
+    with pytest.warns(RuntimeWarning, match=re.escape(why) + ".*can differ from the book"):
         repro.setup(seed=0)
-    monkeypatch.setattr(repro.platform, "machine", lambda: "aarch64")
-    assert "aarch64" in repro.outputs_cpu_mismatch()
 
 
 def test_setup_is_silent_about_the_cpu_on_the_outputs_kind(monkeypatch, restore_torch_state):
-    monkeypatch.setattr(repro, "_cpu_features", lambda: {"AVX2": True, "AVX512F": True})
-    monkeypatch.setattr(repro.platform, "machine", lambda: "x86_64")
+    _pretend_cpu(monkeypatch, machine="AMD64")   # Windows' name for x86-64
+    assert repro.cpu_kind() == repro.OUTPUTS_CPU
     assert repro.outputs_cpu_mismatch() is None
     with warnings.catch_warnings(record=True) as seen:
         warnings.simplefilter("always")
         repro.setup(seed=0)
-    assert not [w for w in seen if "AVX-512" in str(w.message)]
+    assert not [w for w in seen if "can differ from the book" in str(w.message)]
+
+
+def test_this_cpu_kind_is_read_not_assumed():
+    kind = repro.cpu_kind()
+    assert set(kind) == set(repro.OUTPUTS_CPU) and kind["vendor"] and isinstance(kind["AVX512F"], bool)
+
+
+def test_run_key_depends_on_the_kind_of_cpu(monkeypatch):
+    from patrolbook import runs
+    from patrolbook.config import PatrolConfig
+    from patrolbook.train import TrainConfig
+    _pretend_cpu(monkeypatch)
+    amd = runs.run_key(TrainConfig(), PatrolConfig())
+    _pretend_cpu(monkeypatch, vendor="GenuineIntel", avx512=True)
+    assert runs.run_key(TrainConfig(), PatrolConfig()) != amd

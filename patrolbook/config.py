@@ -192,6 +192,7 @@ class TrainConfig(FrozenConfig):
     learning_starts: int = 500
     """Steps of uniform random actions before the first update (fills the buffer)."""
     batch_size: int = 32
+    """Transitions per gradient update, drawn uniformly from the replay buffer."""
     update_every: int = 1
     """Env steps between update rounds."""
     updates_per_round: int = 1
@@ -206,7 +207,9 @@ class TrainConfig(FrozenConfig):
     """Which weights the run returns and the checkpoint marks as the policy: "online"
     (the trained nets) or "target" (their Polyak average). Both are saved."""
     lr_actor: float = 3e-3
+    """Adam step size of the actor head (its encoder is the critic's when shared)."""
     lr_critic: float = 3e-3
+    """Adam step size of the critic (and of the shared encoder)."""
     lr_final_fraction: float = 1.0
     """Both learning rates decay linearly from learning_starts to the last step, down to
     this fraction (1 = constant)."""
@@ -218,19 +221,26 @@ class TrainConfig(FrozenConfig):
     """Exploration noise added to the actor's action: "gaussian" (independent per step)
     or "ou" (the paper's Ornstein-Uhlenbeck process, correlated in time)."""
     noise_sigma: float = 0.4
+    """Std of the Gaussian noise, or the OU process's sigma, in action units ([-1, 1])."""
     noise_sigma_final: float | None = None
     """If set, sigma decays linearly from noise_sigma (at learning_starts) to this at the
     last step (DrQ-v2's std schedule). None = constant."""
     ou_theta: float = 0.15
+    """OU pull towards 0 per unit time (the paper's noise; ``noise="ou"`` only)."""
     ou_dt: float = 1.0
     """OU time step in env steps; dt = 1 gives lag-1 autocorrelation 1 - theta."""
     buffer_capacity: int = 20_000
+    """Transitions the replay buffer holds; beyond it the oldest are overwritten."""
     shared_encoder: bool = True
     """One encoder trained by the critic loss; the actor head sees detached features."""
     c1: int = 16
+    """Channels of the encoder's first 2x2 stride-2 convolution."""
     c2: int = 32
+    """Channels of its second (last) convolution: the maps Grad-CAM reads."""
     hidden: int = 128
+    """Width of the hidden layers of the actor and critic heads."""
     last_layer_init: float = 3e-3
+    """The actor's last layer starts uniform in +-this, so mu(s) starts near 0 (DDPG's 3e-3)."""
     layer_norm: bool = False
     """DrQ-v2 trunk (Linear -> LayerNorm -> Tanh) at the start of each head."""
     bilinear_critic: bool = False
@@ -238,6 +248,7 @@ class TrainConfig(FrozenConfig):
     val_every: int = 2_000
     """Steps between noise-free validation runs (and at the end); 0 = only at the end."""
     val_episodes: int = 1
+    """Episodes per validation run (seeds ``seeds.validation_seeds``); 0 = no validation."""
     threads: int = 1
     """torch intra-op threads during the run; a run is bit-identical only for the same
     count. ``python -m bench bench_train`` times an update at 1 and 2 threads."""

@@ -41,6 +41,12 @@ export MKL_NUM_THREADS := $(THREADS)
 export OPENBLAS_NUM_THREADS := $(THREADS)
 export PATROLBOOK_THREADS := $(THREADS)
 export PYTHONHASHSEED := 0
+# Speed only, the numbers are the same (tests/test_allocator.py): glibc hands large freed blocks
+# back to the kernel, so a batch's activations fault in as fresh pages at every update. With
+# these thresholds freed blocks stay in the heap; an update takes about half the time
+# (python -m bench allocator).
+export MALLOC_MMAP_THRESHOLD_ := 1073741824
+export MALLOC_TRIM_THRESHOLD_ := 4294967296
 export PYDEVD_DISABLE_FILE_VALIDATION := 1
 # Kernels started by nbval/nbconvert/lab find the venv's python and jupyter first.
 export PATH := $(BIN):$(PATH)

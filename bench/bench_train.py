@@ -1,9 +1,9 @@
-"""Training throughput: env steps/s and gradient updates/s of a short DDPG run with the
-default TrainConfig; the share of the wall time that the updates take (the same run with
+"""Training throughput: env steps/s and gradient updates/s of a short DDPG run with each
+patrol's default TrainConfig; the share of the wall time that the updates take (the same run with
 and without updates); then the cost of one ``train.update``: one shared encoder against
 two, at batch 32 and 64, and at 1 and 2 torch threads.
 
-Kept short (about 20 s on 2 shared cores): 1,500 env steps, 1,000 updates.
+Kept short: 1,500 env steps per patrol (1,000 updates on v0, 500 on v1).
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import time
 import numpy as np
 import torch
 
-import patrolbook  # noqa: F401  (registers the env)
+from patrolbook import ENV_ID, ENV_ID_V1  # (registers the envs)
 from patrolbook.ddpg import ReplayBuffer, make_target
 from patrolbook.train import TrainConfig, build_actor_critic, make_optimizers, train, update
 
@@ -41,19 +41,26 @@ def _update_ms(cfg: TrainConfig, threads: int, n: int = 30) -> float:
     return (time.perf_counter() - t0) / n * 1e3
 
 
-def main() -> None:
-    cfg = TrainConfig(total_steps=STEPS, learning_starts=LEARNING_STARTS, val_every=0,
-                      val_episodes=0)
+def _loop_shares(env_id: str) -> TrainConfig:
+    """Time a short run of `env_id`'s defaults with and without its updates; print the rates."""
+    cfg = TrainConfig.for_env(env_id, total_steps=STEPS, learning_starts=LEARNING_STARTS,
+                              val_every=0, val_episodes=0)
     t = train(cfg, progress=False).timing
     t0 = train(cfg.replace(learning_starts=STEPS - 1), progress=False).timing  # one update
     update_s = t["total"] - t0["total"]
-    print(f"training (default TrainConfig, {STEPS:,} env steps, {t['updates']:,} updates, "
+    print(f"training ({env_id} defaults, {STEPS:,} env steps, {t['updates']:,} updates, "
           f"batch {cfg.batch_size}, threads {cfg.threads}): {t['total']:.1f} s wall")
     print(f"  env steps/s (whole loop):          {STEPS / t['total']:8.1f}")
     print(f"  env steps/s (loop without updates): {STEPS / t0['total']:8.1f}")
     print(f"  gradient updates/s:                {(t['updates'] - 1) / update_s:8.1f} "
           f"({update_s / (t['updates'] - 1) * 1e3:.1f} ms per critic+actor update)")
     print(f"  share of the wall time in updates: {update_s / t['total']:6.1%}")
+    return cfg
+
+
+def main() -> None:
+    cfg = _loop_shares(ENV_ID)
+    _loop_shares(ENV_ID_V1)
     print(f"one train.update, {cfg.threads} thread(s):   batch 32    batch 64")
     for shared in (True, False):
         ms = [_update_ms(cfg.replace(shared_encoder=shared, batch_size=bs), cfg.threads)

@@ -1,0 +1,49 @@
+"""The allocator thresholds the Makefile exports change speed, never a number: a short training
+run gives bit-identical weights with and without them (each in a fresh process, since glibc
+reads them at start-up). ``python -m bench allocator`` measures the speed."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+ALLOCATOR_ENV = {"MALLOC_MMAP_THRESHOLD_": "1073741824", "MALLOC_TRIM_THRESHOLD_": "4294967296"}
+
+WEIGHTS_DIGEST = """
+import hashlib, torch
+from patrolbook.config import TrainConfig
+from patrolbook.train import train
+cfg = TrainConfig.for_env({env_id!r}, total_steps=160, learning_starts=64, batch_size=64,
+                          val_episodes=0)
+res = train(cfg, progress=False)
+h = hashlib.sha256()
+for _, v in sorted(res.ac.state_dict().items()):
+    h.update(v.numpy().tobytes())
+print(res.timing["updates"], h.hexdigest())
+"""
+
+
+def _digest(env_id: str, allocator: bool) -> str:
+    env = {k: v for k, v in os.environ.items() if k not in ALLOCATOR_ENV}
+    if allocator:
+        env |= ALLOCATOR_ENV
+    out = subprocess.run([sys.executable, "-c", WEIGHTS_DIGEST.format(env_id=env_id)], env=env,
+                         capture_output=True, text=True, check=True)
+    return out.stdout.split("\n")[-2]
+
+
+@pytest.mark.parametrize("env_id", ["patrolbook/PatrolAisle-v0", "patrolbook/PatrolAisle-v1"])
+def test_allocator_thresholds_leave_the_weights_unchanged(env_id):
+    plain, tuned = _digest(env_id, False), _digest(env_id, True)
+    updates = int(plain.split()[0])
+    assert updates > 40                      # enough updates for a difference to show
+    assert tuned == plain
+
+
+def test_makefile_exports_the_thresholds_it_is_tested_with():
+    makefile = open(os.path.join(os.path.dirname(__file__), os.pardir, "Makefile")).read()
+    for name, value in ALLOCATOR_ENV.items():
+        assert f"export {name} := {value}\n" in makefile

@@ -14,7 +14,6 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-import time
 
 ALLOCATOR_ENV = ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_")
 UPDATES = 40
@@ -22,33 +21,14 @@ UPDATES = 40
 
 def child(env_id: str) -> None:
     """Print the mean milliseconds of one update of `env_id`'s defaults (after 3 warm-ups)."""
-    import gymnasium as gym
-    import numpy as np
     import torch
 
-    import patrolbook  # noqa: F401  (registers the envs)
+    from bench.bench_train import update_ms
     from patrolbook.config import TrainConfig
-    from patrolbook.ddpg import ReplayBuffer, make_target
-    from patrolbook.train import build_actor_critic, make_optimizers, update
 
     cfg = TrainConfig.for_env(env_id)
-    torch.set_num_threads(cfg.threads)
-    torch.use_deterministic_algorithms(True)
-    torch.manual_seed(0)
-    ac = build_actor_critic(cfg)
-    targ, opts = make_target(ac), make_optimizers(cfg, ac)
-    env, rng = gym.make(env_id), np.random.default_rng(0)
-    buf = ReplayBuffer(env.observation_space, capacity=256)
-    env.observation_space.seed(0)
-    for _ in range(256):
-        o = env.observation_space.sample()
-        buf.add(o, rng.uniform(-1, 1, 1), -0.01, o, False)
-    for _ in range(3):
-        update(cfg, ac, targ, opts, buf.sample(cfg.batch_size, rng))
-    t0 = time.perf_counter()
-    for _ in range(UPDATES):
-        update(cfg, ac, targ, opts, buf.sample(cfg.batch_size, rng))
-    print((time.perf_counter() - t0) / UPDATES * 1e3)
+    torch.use_deterministic_algorithms(True)  # as in training
+    print(update_ms(cfg, cfg.threads, n=UPDATES))
 
 
 def _ms(env_id: str, allocator: bool) -> float:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import time
 
+import gymnasium as gym
 import numpy as np
 import torch
 
@@ -21,17 +22,20 @@ STEPS = 1_500
 LEARNING_STARTS = 500
 
 
-def _update_ms(cfg: TrainConfig, threads: int, n: int = 30) -> float:
-    """Mean milliseconds of the library's own update over n calls, after 3 warm-up calls."""
+def update_ms(cfg: TrainConfig, threads: int, n: int = 30) -> float:
+    """Mean milliseconds of the library's own update over n calls, after 3 warm-up calls, on a
+    buffer of random observations of `cfg`'s patrol."""
     torch.set_num_threads(threads)
     torch.manual_seed(0)
     ac = build_actor_critic(cfg)
     targ = make_target(ac)
     opts = make_optimizers(cfg, ac)
     rng = np.random.default_rng(0)
-    buf = ReplayBuffer((64, 64, 3), capacity=256)
+    space = gym.make(cfg.env_id).observation_space
+    space.seed(0)
+    buf = ReplayBuffer(space, capacity=256)
     for _ in range(256):
-        o = rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)
+        o = space.sample()
         buf.add(o, rng.uniform(-1, 1, 1), -0.01, o, False)
     for _ in range(3):
         update(cfg, ac, targ, opts, buf.sample(cfg.batch_size, rng))
@@ -63,12 +67,12 @@ def main() -> None:
     _loop_shares(ENV_ID_V1)
     print(f"one train.update, {cfg.threads} thread(s):   batch 32    batch 64")
     for shared in (True, False):
-        ms = [_update_ms(cfg.replace(shared_encoder=shared, batch_size=bs), cfg.threads)
+        ms = [update_ms(cfg.replace(shared_encoder=shared, batch_size=bs), cfg.threads)
               for bs in (32, 64)]
         name = "shared encoder" if shared else "separate encoders"
         print(f"  {name:<30}{ms[0]:7.1f} ms {ms[1]:7.1f} ms")
     for threads in (1, 2):
-        print(f"  default config at {threads} thread(s): {_update_ms(cfg, threads):.1f} ms")
+        print(f"  default config at {threads} thread(s): {update_ms(cfg, threads):.1f} ms")
     torch.set_num_threads(cfg.threads)
 
 

@@ -10,6 +10,8 @@ import sys
 
 import pytest
 
+from patrolbook import ENV_ID, ENV_ID_V1
+
 ALLOCATOR_ENV = {"MALLOC_MMAP_THRESHOLD_": "1073741824", "MALLOC_TRIM_THRESHOLD_": "4294967296"}
 
 WEIGHTS_DIGEST = """
@@ -32,10 +34,10 @@ def _digest(env_id: str, allocator: bool) -> str:
         env |= ALLOCATOR_ENV
     out = subprocess.run([sys.executable, "-c", WEIGHTS_DIGEST.format(env_id=env_id)], env=env,
                          capture_output=True, text=True, check=True)
-    return out.stdout.split("\n")[-2]
+    return out.stdout.strip().splitlines()[-1]
 
 
-@pytest.mark.parametrize("env_id", ["patrolbook/PatrolAisle-v0", "patrolbook/PatrolAisle-v1"])
+@pytest.mark.parametrize("env_id", [ENV_ID, ENV_ID_V1])
 def test_allocator_thresholds_leave_the_weights_unchanged(env_id):
     plain, tuned = _digest(env_id, False), _digest(env_id, True)
     updates = int(plain.split()[0])

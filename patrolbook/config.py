@@ -200,6 +200,9 @@ class TrainConfig(FrozenConfig):
     gamma: float = 0.0
     """Discount of the critic's backup, in [0, 1]. 0: the critic regresses the scaled
     reward alone and the target networks are never evaluated."""
+    n_step: int = 1
+    """Rewards summed before the backup bootstraps (n-step returns): the critic regresses
+    ``sum_{j<n} gamma^j r_{t+j} + gamma^n Q_targ(s_{t+n}, .)``. 1 = DDPG's one-step backup."""
     polyak: float = 0.99
     """Target networks: theta_targ <- polyak theta_targ + (1 - polyak) theta. Kept even
     at gamma = 0, where they are the Polyak average of the nets (see ``deploy``)."""
@@ -261,7 +264,7 @@ class TrainConfig(FrozenConfig):
         return cls.from_dict({**base, "env_id": env_id, **changes})
 
     def _check_values(self) -> None:
-        ints = dict(seed=0, total_steps=1, learning_starts=0, batch_size=1, update_every=1,
+        ints = dict(seed=0, total_steps=1, n_step=1, learning_starts=0, batch_size=1, update_every=1,
                     updates_per_round=0, buffer_capacity=1, c1=1, c2=1, hidden=1,
                     val_every=0, val_episodes=0, threads=1)
         for name, lo in ints.items():

@@ -5,7 +5,7 @@ Each function is one line of Spinning Up's DDPG pseudocode, and is unit-tested i
 
 Pseudocode line                                  | here
 -------------------------------------------------|------------------------------------
-store (s, a, r, s', d) in replay buffer D        | ``ReplayBuffer.add``
+store (s, a, r, s', d) in replay buffer D        | ``ReplayBuffer.add`` (via ``NStepReturns``)
 sample a batch B from D                          | ``ReplayBuffer.sample``
 a = clip(mu(s) + eps, a_low, a_high)             | ``explore`` with ``OUNoise``/``GaussianNoise``
 y = r + gamma (1 - d) Q_targ(s', mu_targ(s'))    | ``critic_loss`` (``backup``)
@@ -21,6 +21,7 @@ Stable-Baselines3). The patrol environment never terminates.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,7 +31,7 @@ from torch import nn
 from patrolbook.nets import Actor, ActorCritic, Critic
 
 __all__ = [
-    "Batch", "ReplayBuffer", "OUNoise", "GaussianNoise", "explore",
+    "Batch", "ReplayBuffer", "NStepReturns", "OUNoise", "GaussianNoise", "explore",
     "critic_loss", "q_of_policy", "actor_loss", "soft_update",
 ]
 
@@ -138,6 +139,42 @@ def _take(store, idx):
 
 def _arrays(store) -> tuple:
     return tuple(store.values()) if isinstance(store, dict) else (store,)
+
+
+class NStepReturns:
+    """Turns one-step transitions into n-step ones for the replay buffer.
+
+    ``push`` takes the step ``(s_t, a_t, r_t, s_{t+1}, terminated, truncated)`` and returns
+    the transitions now complete, each ``(s_k, a_k, R, s', d)`` with
+    ``R = sum_{j<m} gamma^j r_{k+j}``: ``m = n`` rewards and ``s' = s_{k+n}`` for a full
+    window, whose backup bootstraps with ``gamma^n``. At termination the windows still open
+    are returned with ``d = 1`` (their backup is R alone). At truncation they are dropped:
+    the time limit cut their n rewards short, and bootstrapping them would need a discount
+    other than ``gamma^n``. With ``n = 1`` every step comes back unchanged at once.
+    """
+
+    def __init__(self, n: int, gamma: float):
+        if n < 1:
+            raise ValueError(f"n must be >= 1, got {n}")
+        self.n, self.gamma = int(n), float(gamma)
+        self.window: deque = deque()   # (s, a, r) of the open windows' first steps
+
+    def push(self, obs, action, reward, next_obs, terminated, truncated) -> list[tuple]:
+        self.window.append((obs, action, reward))
+        done = []
+        if len(self.window) == self.n:
+            done.append(self._close(next_obs, terminated))
+        while terminated and self.window:
+            done.append(self._close(next_obs, True))
+        if terminated or truncated:
+            self.window.clear()
+        return done
+
+    def _close(self, next_obs, terminated) -> tuple:
+        obs, action, _ = self.window[0]
+        ret = sum(self.gamma ** j * r for j, (_, _, r) in enumerate(self.window))
+        self.window.popleft()
+        return obs, action, ret, next_obs, terminated
 
 
 # --------------------------------------------------------------------------- noise

@@ -32,8 +32,8 @@ import torch
 from patrolbook.baselines import actor_policy, rollout
 from patrolbook.checkpoint import save_checkpoint
 from patrolbook.config import PatrolConfig, TrainConfig
-from patrolbook.ddpg import (GaussianNoise, OUNoise, ReplayBuffer, actor_loss, critic_loss,
-                             explore, make_target, soft_update)
+from patrolbook.ddpg import (GaussianNoise, NStepReturns, OUNoise, ReplayBuffer, actor_loss,
+                             critic_loss, explore, make_target, soft_update)
 from patrolbook.nets import Actor, ActorCritic, as_batch, build_actor_critic
 from patrolbook.seeds import train_seed, validation_seeds
 from patrolbook.storage import atomic_write_text, check_output_dir, remove_stale
@@ -157,6 +157,7 @@ def _train(cfg: TrainConfig, env_cfg: PatrolConfig, out_dir, bar) -> TrainResult
     targ = make_target(ac)
     opt_q, opt_pi = make_optimizers(cfg, ac)
     buf = ReplayBuffer(env.observation_space, cfg.buffer_capacity, act_dim=1)
+    window = NStepReturns(cfg.n_step, cfg.gamma)
     noise = make_noise(cfg, rng)
     val_seeds = validation_seeds(cfg.val_episodes)
 
@@ -176,8 +177,9 @@ def _train(cfg: TrainConfig, env_cfg: PatrolConfig, out_dir, bar) -> TrainResult
                 a = explore(actor(as_batch(obs)).numpy()[0], noise())
         # 2. step the environment
         obs2, r, terminated, truncated, info = env.step(a)
-        # 3. store (s, a, r, s', d); d = terminated only: truncation still bootstraps
-        buf.add(obs, a, r, obs2, terminated)
+        # 3. store (s, a, r, s', d), r summed over n steps; d = terminated only
+        for transition in window.push(obs, a, r, obs2, terminated, truncated):
+            buf.add(*transition)
         obs, ep_ret = obs2, ep_ret + r
 
         if terminated or truncated:
@@ -227,7 +229,7 @@ def update(cfg: TrainConfig, ac: ActorCritic, targ: ActorCritic, opts, batch) ->
     opt_q, opt_pi = opts
     # critic: min mean (Q(s,a) - backup)^2
     loss_q, q_info = critic_loss(ac.critic, targ.actor, targ.critic, batch,
-                                 gamma=cfg.gamma, reward_scale=cfg.reward_scale)
+                                 gamma=cfg.gamma ** cfg.n_step, reward_scale=cfg.reward_scale)
     opt_q.zero_grad(set_to_none=True)
     loss_q.backward()
     opt_q.step()

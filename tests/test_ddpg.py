@@ -442,3 +442,23 @@ def test_q_of_policy_takes_any_critic_of_obs_and_action():
     obs = torch.randint(0, 256, (3, 8, 8, 3), dtype=torch.uint8)
     with torch.no_grad():
         assert torch.equal(q_of_policy(ac.actor, Plain(), obs), Plain()(obs, ac.actor(obs)))
+
+
+def test_n_step_returns_sum_the_window_and_flush_only_at_termination():
+    from patrolbook.ddpg import NStepReturns
+    one = NStepReturns(1, 0.9)
+    assert one.push("s0", "a0", 2.0, "s1", False, False) == [("s0", "a0", 2.0, "s1", False)]
+    w = NStepReturns(3, 0.5)
+    assert w.push("s0", "a0", 1.0, "s1", False, False) == []
+    assert w.push("s1", "a1", 2.0, "s2", False, False) == []
+    assert w.push("s2", "a2", 4.0, "s3", False, False) == [("s0", "a0", 1 + 1 + 1, "s3", False)]
+    # termination: the full window closes, then the open ones with d = 1 and fewer rewards
+    assert w.push("s3", "a3", 8.0, "s4", True, False) == [
+        ("s1", "a1", 2 + 2 + 2, "s4", True), ("s2", "a2", 4 + 4, "s4", True),
+        ("s3", "a3", 8.0, "s4", True)]
+    assert len(w.window) == 0
+    # truncation: the windows the time limit cut short are dropped
+    w.push("t0", "b0", 1.0, "t1", False, False)
+    assert w.push("t1", "b1", 1.0, "t2", False, True) == [] and len(w.window) == 0
+    with pytest.raises(ValueError, match="n must be >= 1"):
+        NStepReturns(0, 0.9)

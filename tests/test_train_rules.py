@@ -111,7 +111,8 @@ def _record_run(monkeypatch, cfg: TrainConfig, progress: bool = False, out_dir=N
         seen.flags.add((torch.are_deterministic_algorithms_enabled(), torch.get_num_threads()))
         with torch.no_grad():  # the backup of the configured gamma and scale, by hand
             q_next = critic_targ(batch.next_obs, actor_targ(batch.next_obs)).reshape(-1)
-        want = cfg.reward_scale * batch.reward + cfg.gamma * (1 - batch.terminated) * q_next
+        want = (cfg.reward_scale * batch.reward
+                + cfg.gamma ** cfg.n_step * (1 - batch.terminated) * q_next)
         seen.backups.append((batch, info["backup"].reshape(-1).clone(), want))
         seen.losses.append(("q", len(seen.envs[0].actions), float(loss.detach())))
         return loss, info
@@ -219,6 +220,28 @@ def check_exploration_noise_reaches_the_env(run):
     assert np.abs(acts[n_random:, 0] - mus).mean() > 0.05   # the env did not get mu(s) alone
     before = acts[:n_random, 0]                             # uniform random actions first
     assert before.min() >= -1 and before.max() <= 1 and before.std() > 0.3
+
+
+def test_n_step_returns_reach_the_buffer_and_the_backup(monkeypatch):
+    """With n_step = 3 the buffer holds (s_k, a_k, r_k + g r_k+1 + g^2 r_k+2, s_k+3, 0) for
+    every k whose three rewards fall in its episode, and the backup bootstraps with g^3."""
+    cfg = CFG.replace(n_step=3)
+    run = _record_run(monkeypatch, cfg)
+    env, H, g = run.envs[0], ENV.horizon, cfg.gamma
+    rewards = np.array(env.rewards).reshape(-1, H)          # 4 episodes of 25 frames
+    starts = [(e, k) for e in range(len(rewards)) for k in range(H - 2)]
+    assert len(run.added) == len(starts) == 4 * 23           # 2 windows cut by each time limit
+    for (e, k), (obs, action, ret, next_obs, d) in zip(starts, run.added):
+        want = rewards[e, k] + g * rewards[e, k + 1] + g ** 2 * rewards[e, k + 2]
+        assert ret == pytest.approx(want, rel=1e-12, abs=1e-15) and d is False
+        np.testing.assert_array_equal(action, env.actions[e * H + k])
+    # s' of window k is s of window k + 3 (in the same episode)
+    for i in range(len(starts) - 3):
+        if starts[i][0] == starts[i + 3][0]:
+            np.testing.assert_array_equal(run.added[i][3], run.added[i + 3][0])
+    assert run.backups
+    for _, backup, want in run.backups:                     # want: reward + g^3 Q_targ
+        torch.testing.assert_close(backup, want)
 
 
 def _line_through(steps, values):

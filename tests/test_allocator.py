@@ -18,7 +18,7 @@ WEIGHTS_DIGEST = """
 import hashlib, torch
 from patrolbook.config import TrainConfig
 from patrolbook.train import train
-cfg = TrainConfig.for_env({env_id!r}, total_steps=160, learning_starts=64, batch_size=64,
+cfg = TrainConfig.for_env({env_id!r}, total_steps=240, learning_starts=64, batch_size=64,
                           val_episodes=0)
 res = train(cfg, progress=False)
 h = hashlib.sha256()

@@ -118,14 +118,14 @@ def test_for_env_gives_each_patrol_its_defaults():
 
 
 def test_a_v1_run_records_its_patrol_and_keys_its_cache_by_it(tmp_path):
-    cfg = TrainConfig.for_env(ENV_ID_V1, total_steps=30, learning_starts=20, val_episodes=0,
+    cfg = TrainConfig.for_env(ENV_ID_V1, total_steps=40, learning_starts=20, val_episodes=0,
                               **TINY)
     env_cfg = PatrolConfig(horizon=20, frame_size=32)
     res = train(cfg, env_cfg, out_dir=tmp_path, progress=False)
-    assert cfg.update_every == PHYSICAL_DEFAULTS["update_every"] == 2
-    assert res.timing["updates"] == 5  # steps 20..29, one update every second step
+    assert cfg.update_every == PHYSICAL_DEFAULTS["update_every"] == 4
+    assert res.timing["updates"] == 5  # steps 20..39, one update every fourth step
     ac, cfg2, _, step = load_checkpoint(tmp_path)
-    assert cfg2.env_id == ENV_ID_V1 and step == 30 and type(ac.actor.encoder) is RailEncoder
+    assert cfg2.env_id == ENV_ID_V1 and step == 40 and type(ac.actor.encoder) is RailEncoder
     v0 = cfg.replace(env_id=ENV_ID)
     assert runs.run_key(cfg, env_cfg) != runs.run_key(v0, env_cfg)
 

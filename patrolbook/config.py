@@ -301,9 +301,9 @@ class TrainConfig(FrozenConfig):
                              f"below total_steps ({self.total_steps})")
 
 
-PHYSICAL_DEFAULTS = dict(gamma=0.95, total_steps=16_000, learning_starts=1_000, batch_size=64,
-                         update_every=4, lr_actor=1e-3, lr_critic=1e-3, reward_scale=10.0,
-                         layer_norm=True, buffer_capacity=16_000)
+PHYSICAL_DEFAULTS = dict(gamma=0.98, total_steps=16_000, learning_starts=1_000, batch_size=64,
+                         update_every=4, lr_actor=1e-3, lr_critic=1e-3, lr_final_fraction=0.1,
+                         reward_scale=10.0, noise_sigma_final=0.1, buffer_capacity=16_000)
 """Where the physical patrol's defaults differ from the memoryless one's (measured in the
 book's chapter on DDPG for the physical patrol)."""
 

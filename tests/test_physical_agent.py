@@ -176,9 +176,9 @@ def test_evaluate_scores_a_v1_run_against_the_optimum_and_greedy(tmp_path, capsy
     assert out["normalized_score"] == pytest.approx((out["agent"] + 4.5) / 4.0)
 
 
-def _v1_actor(seed=0):
+def _v1_actor(seed=0, **changes):
     torch.manual_seed(seed)
-    return build_actor_critic(TrainConfig.for_env(ENV_ID_V1, **TINY)).actor.eval()
+    return build_actor_critic(TrainConfig.for_env(ENV_ID_V1, **TINY, **changes)).actor.eval()
 
 
 def test_gradcam_of_a_v1_actor_explains_the_command_at_the_observed_speed():
@@ -195,8 +195,11 @@ def test_gradcam_of_a_v1_actor_explains_the_command_at_the_observed_speed():
         one = gradcam.gradcam(actor, None, obs["image"][b:b + 1],
                               lambda x: actor.pre_tanh({"image": x, "speed": speed}))
         np.testing.assert_allclose(one[0], whole.maps[b], atol=1e-6)
-    assert not np.allclose(whole.maps[0], gradcam.gradcam(
-        actor, None, {**obs, "speed": obs["speed"] + 1.0})[0])  # the speed enters the map
+    # the speed enters the map: through the trunk's LayerNorm here; without a trunk (the v1
+    # default) only through the heads' ReLU pattern, which a small untrained net may not change
+    trunked = _v1_actor(layer_norm=True)
+    assert not np.allclose(gradcam.gradcam(trunked, None, obs)[0], gradcam.gradcam(
+        trunked, None, {**obs, "speed": obs["speed"] + 1.0})[0])
     with pytest.raises(ValueError, match="one row per frame"):
         gradcam.gradcam(actor, None, {**obs, "speed": obs["speed"][:3]})
 
@@ -228,7 +231,9 @@ def test_record_on_v1_keeps_the_observed_speed_and_the_interventions_keep_it_too
 
 def test_explain_scores_a_v1_run(tmp_path, capsys):
     from patrolbook.__main__ import main
-    cfg = TrainConfig.for_env(ENV_ID_V1, **TINY)
+    # with the trunk: without it, this small untrained actor's energy ratio on this patrol
+    # comes out undefined (NaN), and the test is about the command, not about that actor
+    cfg = TrainConfig.for_env(ENV_ID_V1, layer_norm=True, **TINY)
     env_cfg = PatrolConfig(horizon=16, frame_size=32)
     torch.manual_seed(0)
     save_checkpoint(tmp_path / "checkpoint.pt", build_actor_critic(cfg), cfg, env_cfg,

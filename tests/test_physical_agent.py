@@ -232,7 +232,7 @@ def test_record_on_v1_keeps_the_observed_speed_and_the_interventions_keep_it_too
 def test_explain_scores_a_v1_run(tmp_path, capsys):
     from patrolbook.__main__ import main
     # with the trunk: without it, this small untrained actor's energy ratio on this patrol
-    # comes out undefined (NaN), and the test is about the command, not about that actor
+    # comes out undefined (NaN), and this test is about the `explain` command, not that actor
     cfg = TrainConfig.for_env(ENV_ID_V1, layer_norm=True, **TINY)
     env_cfg = PatrolConfig(horizon=16, frame_size=32)
     torch.manual_seed(0)

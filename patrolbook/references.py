@@ -27,20 +27,20 @@ from pathlib import Path
 
 import numpy as np
 
-from .baselines import (SPEED_GRID_STEP, Policy, actor_policy, best_constant_speed,
-                        constant_policy, greedy_policy, make_env, random_policy, rollout,
-                        speed_grid, speed_search)
+from .baselines import (SPEED_GRID_STEP, Policy, actor_policy, constant_policy, greedy_policy,
+                        make_env, random_policy, rollout, speed_grid)
+from . import parallel
 from .config import PatrolConfig
 from .env import ENV_ID_V1, speed_to_action
-from .evaluate import normalized_score
+from .evaluate import normalized_score, speed_search
 from .planner import DS, LEVELS_PER_STEP, optimal_plan, window_entropies
 from .reward import gray, oracle_speed
 from .seeds import EVAL_SEED0, TUNING_SEEDS, check_eval_seeds
 from .storage import atomic_write_text, source_digest
 
 POLICIES = ("optimum", "causal", "greedy", "const", "random")
-CODE_MODULES = ("baselines", "camera", "config", "env", "planner", "references", "reward",
-                "seeds", "world")
+CODE_MODULES = ("baselines", "camera", "config", "env", "evaluate", "parallel", "planner",
+                "references", "reward", "seeds", "world")
 """The modules whose source determines the references (the cache key hashes them)."""
 
 CAUSAL_BAND = 16
@@ -93,13 +93,17 @@ def causal_policy(cfg: PatrolConfig, v_cap: float | None = None, band: int = CAU
     return act
 
 
-def tune_cap(cfg: PatrolConfig, seeds=TUNING_SEEDS,
-             step: float = SPEED_GRID_STEP) -> tuple[float, np.ndarray, np.ndarray]:
+def tune_cap(cfg: PatrolConfig, seeds=TUNING_SEEDS, step: float = SPEED_GRID_STEP,
+             workers: int = 2) -> tuple[float, np.ndarray, np.ndarray]:
     """Grid search, as for the best constant speed, for the `v_cap` of `causal_policy`
     with the best mean return on `seeds` (tuning seeds: below 100,000) in PatrolAisle-v1.
     Returns (best cap, grid, mean return at each grid cap)."""
-    return speed_search(make_env(cfg, ENV_ID_V1), lambda v: causal_policy(cfg, v),
-                        speed_grid(cfg, step), seeds)
+    return speed_search(cfg, ENV_ID_V1, capped_causal_policy, speed_grid(cfg, step), seeds, workers)
+
+
+def capped_causal_policy(v_cap: float, cfg: PatrolConfig) -> Policy:
+    """`causal_policy(cfg, v_cap)`, with the arguments in `constant_policy`'s order."""
+    return causal_policy(cfg, v_cap)
 
 
 def cache_key(cfg: PatrolConfig) -> dict:
@@ -110,14 +114,15 @@ def cache_key(cfg: PatrolConfig) -> dict:
 
 
 def physical_references(cfg: PatrolConfig | None = None, seeds=range(EVAL_SEED0, EVAL_SEED0 + 10),
-                        cache: str | os.PathLike | None = None) -> dict:
+                        cache: str | os.PathLike | None = None, workers: int = 2) -> dict:
     """Per-seed returns of every reference policy on PatrolAisle-v1, and their summary.
 
     Returns dict(seeds, const_speed, v_cap and cap_curve (the causal reference's cap and
     `tune_cap`'s (grid, mean returns) on the tuning seeds),
     returns={policy: [return per seed]},
     mean={policy: mean return}, normalized={policy: normalized score of the means}).
-    `cache` is a JSON file (None: compute without caching).
+    `cache` is a JSON file (None: compute without caching). What is not cached is computed
+    `workers` processes at a time (the same numbers as one at a time).
     """
     cfg = cfg or PatrolConfig()
     seeds = [_seed(s) for s in seeds]
@@ -127,19 +132,22 @@ def physical_references(cfg: PatrolConfig | None = None, seeds=range(EVAL_SEED0,
     entries = _read(cache)
     found = {e.get("seed"): e for e in entries if e.get("key") == key}
     if "const" not in found:
-        v_const, _, _ = best_constant_speed(cfg, TUNING_SEEDS, env_id=ENV_ID_V1)
+        v_const, _, _ = speed_search(cfg, ENV_ID_V1, constant_policy, speed_grid(cfg), TUNING_SEEDS,
+                                     workers)
         found["const"] = {"key": key, "seed": "const", "const_speed": v_const}
         entries = _write(cache, entries, found["const"])
     if "cap" not in found:
-        v_cap, caps, cap_returns = tune_cap(cfg)
+        v_cap, caps, cap_returns = tune_cap(cfg, workers=workers)
         found["cap"] = {"key": key, "seed": "cap", "v_cap": v_cap, "caps": caps.tolist(),
                         "cap_returns": cap_returns.tolist()}
         entries = _write(cache, entries, found["cap"])
     v_const, v_cap = found["const"]["const_speed"], found["cap"]["v_cap"]
-    for s in seeds:
-        if s not in found:
-            found[s] = {"key": key, "seed": s, "returns": _returns(cfg, s, v_const, v_cap)}
-            entries = _write(cache, entries, found[s])
+    todo = [s for s in dict.fromkeys(seeds) if s not in found]
+    if todo:
+        tasks = [(cfg, s, v_const, v_cap) for s in todo]
+        for s, returns in zip(todo, parallel.pool_map(_returns, tasks, workers)):
+            found[s] = {"key": key, "seed": s, "returns": returns}
+            entries = _write(cache, entries, found[s])  # each seed as it is done
     returns = {p: [found[s]["returns"][p] for s in seeds] for p in POLICIES}
     mean = {p: float(np.mean(r)) for p, r in returns.items()}
     return {"seeds": seeds, "const_speed": v_const, "v_cap": v_cap,

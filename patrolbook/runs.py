@@ -23,11 +23,9 @@ from __future__ import annotations
 import csv
 import hashlib
 import json
-import multiprocessing
 import os
 import shutil
 import sys
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,6 +34,7 @@ import torch
 from . import repro
 from .config import PatrolConfig
 from .nets import ActorCritic
+from .parallel import pool_map
 from .storage import atomic_write_text, file_digest, remove_stale, source_digest
 from .checkpoint import load_checkpoint
 from .train import RUN_FILES, TrainConfig, train
@@ -107,10 +106,8 @@ def train_many(cfgs, env_cfg: PatrolConfig | None = None, workers: int = 2) -> l
     cfgs = list(cfgs)
     env_cfg = env_cfg or PatrolConfig()
     missing = [c for c in cfgs if _needs_training(c, env_cfg)]
-    if len(missing) > 1 and workers > 1:  # spawn: a forked torch can hang in its thread pool
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(min(workers, len(missing)), mp_context=ctx) as pool:
-            list(pool.map(_train_quietly, missing, [env_cfg] * len(missing)))
+    if len(missing) > 1:
+        list(pool_map(_train_quietly, [(c, env_cfg) for c in missing], workers))
     return [train_cached(c, env_cfg, progress=False) for c in cfgs]
 
 

@@ -28,18 +28,24 @@ print(res.timing["updates"], h.hexdigest())
 """
 
 
-def _digest(env_id: str, allocator: bool) -> str:
+def _start(env_id: str, allocator: bool) -> subprocess.Popen:
     env = {k: v for k, v in os.environ.items() if k not in ALLOCATOR_ENV}
     if allocator:
         env |= ALLOCATOR_ENV
-    out = subprocess.run([sys.executable, "-c", WEIGHTS_DIGEST.format(env_id=env_id)], env=env,
-                         capture_output=True, text=True, check=True)
-    return out.stdout.strip().splitlines()[-1]
+    return subprocess.Popen([sys.executable, "-c", WEIGHTS_DIGEST.format(env_id=env_id)], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _digest(proc: subprocess.Popen) -> str:
+    out, err = proc.communicate()
+    assert proc.returncode == 0, err
+    return out.strip().splitlines()[-1]
 
 
 @pytest.mark.parametrize("env_id", [ENV_ID, ENV_ID_V1])
 def test_allocator_thresholds_leave_the_weights_unchanged(env_id):
-    plain, tuned = _digest(env_id, False), _digest(env_id, True)
+    # the two processes run side by side (one torch thread each): the test takes half the time
+    plain, tuned = (_digest(p) for p in [_start(env_id, False), _start(env_id, True)])
     updates = int(plain.split()[0])
     assert updates > 40                      # enough updates for a difference to show
     assert tuned == plain

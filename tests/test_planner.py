@@ -141,9 +141,9 @@ def test_references_cached_per_seed(tmp_path, monkeypatch):
 
     def fail(*args, **kwargs):
         raise AssertionError("recomputed a cached reference")
-    monkeypatch.setattr(references, "optimal_plan", fail)
-    monkeypatch.setattr(references, "best_constant_speed", fail)
-    monkeypatch.setattr(references, "tune_cap", fail)
+    for name in ("optimal_plan", "speed_search", "tune_cap"):  # every way to compute one
+        monkeypatch.setattr(references, name, fail)
+    monkeypatch.setattr(references.parallel, "pool_map", fail)
     again = references.physical_references(cfg, [SEED], cache)
     caps, cap_returns = again.pop("cap_curve")
     np.testing.assert_array_equal(caps, first.pop("cap_curve")[0])

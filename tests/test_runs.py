@@ -41,16 +41,17 @@ def test_training_modules_cover_what_train_imports():
 
 def test_baselines_cache_key_covers_what_the_baselines_import():
     from patrolbook import evaluate
-    # nets comes in through actor_policy only, which no baseline runs
-    seen = _imported_from("baselines") - {"nets"}
+    # compute_baselines is evaluate's; nets comes in through actor_policy only, which no
+    # baseline runs, storage for writing the cache, checkpoint for evaluate's run loader
+    seen = _imported_from("evaluate") - {"nets", "storage", "checkpoint"}
     assert seen <= set(evaluate.BASELINE_MODULES), seen - set(evaluate.BASELINE_MODULES)
 
 
 def test_reference_cache_key_covers_what_the_references_import():
     from patrolbook import references
-    seen = _imported_from("references") - {"evaluate", "storage", "checkpoint", "nets"}
-    # evaluate is imported for normalized_score only, storage for writing the cache;
-    # checkpoint and nets come in through evaluate's run loader and never run in a reference
+    seen = _imported_from("references") - {"storage", "checkpoint", "nets"}
+    # storage is imported for writing the cache; checkpoint and nets come in through
+    # evaluate's run loader and never run in a reference
     assert seen <= set(references.CODE_MODULES), seen - set(references.CODE_MODULES)
 
 

@@ -8,6 +8,8 @@
 #   make lab       JupyterLab in book/, with the same environment
 #   make bench     run every bench/bench_*.py
 #   make mutate    mutation testing of the reward, DDPG, the training loop and Grad-CAM (slow)
+#   make dev-scores VARIANTS="default ou"  variants of the physical patrol's defaults, scored
+#                  on the development patrols (tools/dev_scores.py; slow)
 #   make clean     remove the built book, the venv and caches
 #
 # The first target that needs Python creates .venv from requirements.txt.
@@ -65,7 +67,7 @@ NBVAL := $(PY) -m pytest --nbval --nbval-current-env \
 	--nbval-sanitize-with book/sanitize.cfg --nbval-cell-timeout=1200 \
 	-p no:cacheprovider
 
-.PHONY: book test unit nbval execute lab bench mutate clean venv
+.PHONY: book test unit nbval execute lab bench mutate clean venv dev-scores
 
 venv: $(STAMP)
 
@@ -140,6 +142,12 @@ lab: $(STAMP)
 
 bench: $(STAMP)
 	$(AGG) $(PY) -m bench
+
+# How the physical patrol's defaults were chosen: each variant (one change from the defaults)
+# trained on seeds 0, 1 and 2 and scored on the development patrols, never the evaluation ones.
+VARIANTS ?= default
+dev-scores: $(STAMP)
+	$(AGG) $(PY) tools/dev_scores.py $(VARIANTS)
 
 # Mutation testing (not part of `make test`): mutmut (the dev extra, pinned in pyproject.toml)
 # mutates the functions below one change at a time and runs the unit tests that cover each

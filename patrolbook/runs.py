@@ -106,8 +106,7 @@ def train_many(cfgs, env_cfg: PatrolConfig | None = None, workers: int = 2) -> l
     cfgs = list(cfgs)
     env_cfg = env_cfg or PatrolConfig()
     missing = [c for c in cfgs if _needs_training(c, env_cfg)]
-    if len(missing) > 1:
-        list(pool_map(_train_quietly, [(c, env_cfg) for c in missing], workers))
+    list(pool_map(_train_quietly, [(c, env_cfg) for c in missing], workers))  # one: trained here
     return [train_cached(c, env_cfg, progress=False) for c in cfgs]
 
 

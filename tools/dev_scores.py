@@ -43,6 +43,8 @@ VARIANTS = {
     "batch128": dict(batch_size=128),
     "pre-tanh1e-4": dict(pre_tanh_penalty=1e-4),
     "pre-tanh0": dict(pre_tanh_penalty=0.0),
+    "steps24k": dict(total_steps=24_000, buffer_capacity=24_000),
+    "steps24k-every6": dict(total_steps=24_000, buffer_capacity=24_000, update_every=6),
 }
 
 

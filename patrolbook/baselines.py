@@ -21,6 +21,7 @@ import numpy as np
 
 from .config import PatrolConfig
 from .env import ENV_ID, speed_to_action
+from .parallel import pool_map
 from .seeds import TUNING_SEEDS, check_tuning_seeds
 
 Policy = Callable[[np.ndarray, dict], np.ndarray]
@@ -126,25 +127,37 @@ def speed_grid(cfg: PatrolConfig, step: float = SPEED_GRID_STEP) -> np.ndarray:
 
 
 def best_constant_speed(cfg: PatrolConfig | None = None, seeds=TUNING_SEEDS,
-                        step: float = SPEED_GRID_STEP,
-                        env_id: str = ENV_ID) -> tuple[float, np.ndarray, np.ndarray]:
+                        step: float = SPEED_GRID_STEP, env_id: str = ENV_ID,
+                        workers: int = 2) -> tuple[float, np.ndarray, np.ndarray]:
     """Grid search for the constant speed with the best mean return on `seeds`.
 
     Costs len(grid) * len(seeds) episodes: 36 * 5 = 180 episodes (72,000 steps) at the
-    defaults. Returns (best speed, grid, mean return at each grid speed).
+    defaults, run `workers` at a time. Returns (best speed, grid, mean return at each speed).
     """
     cfg = cfg or PatrolConfig()
-    return speed_search(make_env(cfg, env_id), lambda v: constant_policy(v, cfg),
-                        speed_grid(cfg, step), seeds)
+    return speed_search(cfg, env_id, constant_policy, speed_grid(cfg, step), seeds, workers)
 
 
-def speed_search(env: gym.Env, policy_of: Callable[[float], Policy], grid: np.ndarray,
-                 seeds) -> tuple[float, np.ndarray, np.ndarray]:
-    """The speed v on `grid` whose `policy_of(v)` has the best mean return on the tuning
-    `seeds`: (best v, grid, mean return at each v)."""
+def speed_search(cfg: PatrolConfig, env_id: str, policy_of: Callable[[float, PatrolConfig], Policy],
+                 grid: np.ndarray, seeds, workers: int = 2) -> tuple[float, np.ndarray, np.ndarray]:
+    """The v of `grid` whose `policy_of(v, cfg)` has the best mean return on the tuning
+    `seeds` in `env_id`: (best v, grid, mean return at each v).
+
+    The episodes run `workers` at a time (`parallel.pool_map`), each seeded, so the numbers
+    are those of one episode after another; `policy_of` must therefore be a module-level
+    function, such as `constant_policy`.
+    """
     check_tuning_seeds(seeds)
-    returns = np.array([mean_return(env, policy_of(v), seeds) for v in grid])
+    seeds = [int(s) for s in seeds]
+    tasks = [(cfg, env_id, policy_of, v, s) for v in grid for s in seeds]
+    rets = list(pool_map(_episode_return, tasks, workers))
+    n = len(seeds)  # each v's mean over its seeds in order, as mean_return takes it
+    returns = np.array([float(np.mean(rets[i * n:(i + 1) * n])) for i in range(len(grid))])
     return float(grid[int(np.argmax(returns))]), grid, returns
+
+
+def _episode_return(cfg: PatrolConfig, env_id: str, policy_of, v: float, seed: int) -> float:
+    return rollout(make_env(cfg, env_id), policy_of(v, cfg), seed).ret
 
 
 # --- references on the physical patrol (PatrolAisle-v1) ---------------------------------

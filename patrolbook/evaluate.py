@@ -20,16 +20,15 @@ from pathlib import Path
 import numpy as np
 
 from patrolbook.baselines import (actor_policy, constant_policy, make_env, mean_return, oracle_policy,
-                                  random_policy, rollout, speed_grid)
+                                  random_policy, rollout, speed_grid, speed_search)
 from patrolbook.config import PatrolConfig
 from patrolbook.env import ENV_ID
-from patrolbook.parallel import pool_map
-from patrolbook.seeds import EVAL_SEED0, TUNING_SEEDS, check_eval_seeds, check_tuning_seeds, eval_seeds
+from patrolbook.seeds import EVAL_SEED0, TUNING_SEEDS, check_eval_seeds, eval_seeds
 from patrolbook.storage import atomic_write_text, source_digest
 
 __all__ = ["EVAL_SEED0", "eval_seeds", "check_eval_seeds", "normalized_score",
            "baselines_for", "read_baselines", "write_baselines", "compute_baselines",
-           "speed_search", "evaluate_actor", "load_scored_run"]
+           "evaluate_actor", "load_scored_run"]
 
 
 def normalized_score(r_agent: float, r_const: float, r_oracle: float) -> float:
@@ -115,25 +114,6 @@ def compute_baselines(cfg: PatrolConfig, seeds) -> dict:
         "const_speed": v_const,
         "random": float(np.mean([rollout(env, random_policy(s), s).ret for s in seeds])),
     }
-
-
-def speed_search(cfg: PatrolConfig, env_id: str, policy_of, grid: np.ndarray, seeds,
-                 workers: int = 2) -> tuple[float, np.ndarray, np.ndarray]:
-    """`baselines.speed_search` (the same numbers) with its episodes run `workers` at a time
-    (`parallel.pool_map`): the v of `grid` whose `policy_of(v, cfg)` has the best mean return
-    on the tuning `seeds` in `env_id`. `policy_of` must be a module-level function, such as
-    `baselines.constant_policy`. Returns (best v, grid, mean return at each v)."""
-    check_tuning_seeds(seeds)
-    seeds = [int(s) for s in seeds]
-    tasks = [(cfg, env_id, policy_of, v, s) for v in grid for s in seeds]
-    rets = list(pool_map(_episode_return, tasks, workers))
-    n = len(seeds)  # each v's mean over its seeds in order, as baselines.mean_return takes it
-    returns = np.array([float(np.mean(rets[i * n:(i + 1) * n])) for i in range(len(grid))])
-    return float(grid[int(np.argmax(returns))]), grid, returns
-
-
-def _episode_return(cfg: PatrolConfig, env_id: str, policy_of, v: float, seed: int) -> float:
-    return rollout(make_env(cfg, env_id), policy_of(v, cfg), seed).ret
 
 
 def evaluate_actor(actor, cfg: PatrolConfig, seeds, cache: str | os.PathLike | None = None,

@@ -28,11 +28,11 @@ from pathlib import Path
 import numpy as np
 
 from .baselines import (SPEED_GRID_STEP, Policy, actor_policy, constant_policy, greedy_policy,
-                        make_env, random_policy, rollout, speed_grid)
+                        make_env, random_policy, rollout, speed_grid, speed_search)
 from . import parallel
 from .config import PatrolConfig
 from .env import ENV_ID_V1, speed_to_action
-from .evaluate import normalized_score, speed_search
+from .evaluate import normalized_score
 from .planner import DS, LEVELS_PER_STEP, optimal_plan, window_entropies
 from .reward import gray, oracle_speed
 from .seeds import EVAL_SEED0, TUNING_SEEDS, check_eval_seeds

@@ -40,8 +40,8 @@ from .checkpoint import load_checkpoint
 from .train import RUN_FILES, TrainConfig, train
 
 PACKAGE_DIR = Path(__file__).resolve().parent
-TRAINING_MODULES = ("baselines", "camera", "checkpoint", "config", "ddpg", "env", "nets", "reward",
-                    "seeds", "storage", "train", "world")
+TRAINING_MODULES = ("baselines", "camera", "checkpoint", "config", "ddpg", "env", "nets", "parallel",
+                    "reward", "seeds", "storage", "train", "world")
 """The modules `train` imports, directly or not (a test checks the list is complete)."""
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from patrolbook import baselines, evaluate, parallel
+from patrolbook import baselines, parallel
 from patrolbook.config import PatrolConfig
 from patrolbook.env import ENV_ID, ENV_ID_V1
 
@@ -22,12 +22,14 @@ def test_pool_map_raises_a_tasks_error():
 
 
 @pytest.mark.parametrize("env_id", [ENV_ID, ENV_ID_V1])
-def test_speed_search_in_two_processes_equals_the_serial_one(env_id):
+def test_speed_search_in_two_processes_equals_one_episode_after_another(env_id):
     cfg = PatrolConfig(horizon=40)
     seeds, grid = (90_000, 90_001), baselines.speed_grid(cfg, 0.5)
-    env = baselines.make_env(cfg, env_id)
-    serial = baselines.speed_search(env, lambda v: baselines.constant_policy(v, cfg), grid, seeds)
-    pooled = evaluate.speed_search(cfg, env_id, baselines.constant_policy, grid, seeds, workers=2)
-    assert pooled[0] == serial[0] and (pooled[1] == serial[1]).all()
-    assert pooled[2].tolist() == serial[2].tolist()      # bit for bit, not approximately
-    assert len(set(serial[2].tolist())) > 1              # the speeds differ, so the order matters
+    env = baselines.make_env(cfg, env_id)   # one env for every episode, as a plain loop would
+    serial = [baselines.mean_return(env, baselines.constant_policy(v, cfg), seeds) for v in grid]
+    for workers in (1, 2):
+        v, grid_, returns = baselines.speed_search(cfg, env_id, baselines.constant_policy, grid,
+                                                   seeds, workers=workers)
+        assert (grid_ == grid).all() and v == grid[serial.index(max(serial))]
+        assert returns.tolist() == serial                # bit for bit, not approximately
+    assert len(set(serial)) > 1                          # the speeds differ, so the order matters

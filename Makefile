@@ -104,8 +104,9 @@ BROWSER_CHECK = @if command -v chromium >/dev/null; then \
 browser-check: book
 	$(BROWSER_CHECK)
 
+# Two test processes (pytest-xdist), one per core: each test is independent of the others.
 unit: $(STAMP)
-	$(AGG) $(PY) -m pytest tests -q -p no:cacheprovider
+	$(AGG) $(PY) -m pytest tests -q -p no:cacheprovider -n 2
 
 # Strict nbval: every text output (stdout, stderr, text/plain, html, svg) must match the
 # committed one, after book/sanitize.cfg blanks truly volatile text. Only the notebooks

@@ -17,7 +17,8 @@ These variables only work if they are set before the process starts, so this mod
 check them but cannot set them. :func:`setup` warns when they are missing (for example,
 a notebook opened outside ``make lab``). They fix the instruction set, not the BLAS kernels
 OpenBLAS and MKL pick by CPU model, so the promise is bit-for-bit on the kind of CPU the
-outputs were computed on (:data:`OUTPUTS_CPU`); :func:`setup` warns on any other.
+outputs were computed on, and on those checked since (:data:`OUTPUTS_CPUS`);
+:func:`setup` warns on any other.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ import numpy as np
 import torch
 
 __all__ = ["PINNING_ENV", "setup", "cpu_code_path", "report", "missing_pinning_env",
-           "outputs_cpu_mismatch", "cpu_kind", "OUTPUTS_CPU"]
+           "outputs_cpu_mismatch", "cpu_kind", "OUTPUTS_CPUS"]
 
 #: Environment variables the Makefile exports, with the value each one must have.
 #: ``None`` means "must be set, any value" (thread counts may be tuned in the Makefile).
@@ -71,13 +72,19 @@ def _default_threads() -> int:
     return n
 
 
-#: The kind of CPU the committed outputs were computed on: what decides which SIMD and BLAS
-#: kernels run, and so the last bits of every result.
-OUTPUTS_CPU: dict = {"machine": "x86_64", "vendor": "AuthenticAMD", "AVX512F": False}
+#: The kinds of CPU on which the committed outputs reproduce bit for bit under the pins: the
+#: first is the one they were computed on, the second one where strict nbval reproduced every
+#: chapter. The kind decides which SIMD and BLAS kernels run, and so the last bits of every result.
+OUTPUTS_CPUS: tuple[dict, ...] = (
+    {"machine": "x86_64", "vendor": "AuthenticAMD", "AVX512F": False},
+    {"machine": "x86_64", "vendor": "AuthenticAMD", "AVX512F": True},
+)
+_FIELD_NAMES = {"machine": lambda v: "x86-64" if v == "x86_64" else v,
+                "vendor": str, "AVX512F": lambda v: "AVX-512" if v else "no AVX-512"}
 
 
 def cpu_kind() -> dict:
-    """This CPU's machine, vendor and AVX-512 flag, keyed as :data:`OUTPUTS_CPU`."""
+    """This CPU's machine, vendor and AVX-512 flag, keyed as the entries of :data:`OUTPUTS_CPUS`."""
     machine = platform.machine().lower()
     return {"machine": "x86_64" if machine == "amd64" else machine,
             "vendor": _cpu_vendor(),
@@ -85,16 +92,18 @@ def cpu_kind() -> dict:
 
 
 def outputs_cpu_mismatch() -> str | None:
-    """Why this CPU is not of the kind the committed outputs were computed on
-    (:data:`OUTPUTS_CPU`), or None if it is."""
+    """Why this CPU is not of a kind the committed outputs reproduce on
+    (:data:`OUTPUTS_CPUS`), or None if it is."""
     kind = cpu_kind()
-    if kind["machine"] != OUTPUTS_CPU["machine"]:
-        return f"this CPU is {kind['machine']}, not x86-64"
-    if kind["AVX512F"] != OUTPUTS_CPU["AVX512F"]:
-        return "this CPU has AVX-512" if kind["AVX512F"] else "this CPU has no AVX-512"
-    if kind["vendor"] != OUTPUTS_CPU["vendor"]:
-        return f"this CPU's vendor is {kind['vendor']}, not {OUTPUTS_CPU['vendor']}"
-    return None
+    if kind in OUTPUTS_CPUS:
+        return None
+    for field, name in _FIELD_NAMES.items():  # the first field no listed kind shares
+        known = sorted({k[field] for k in OUTPUTS_CPUS})
+        if kind[field] not in known:
+            return (f"this CPU's {field} is {name(kind[field])}, not "
+                    + " or ".join(name(v) for v in known))
+    return ("this CPU (" + ", ".join(n(kind[f]) for f, n in _FIELD_NAMES.items())
+            + ") is not a listed combination")
 
 
 def _cpu_vendor() -> str:
@@ -151,9 +160,9 @@ def setup(seed: int, threads: int | None = None) -> np.random.Generator:
     if why:
         warnings.warn(
             f"patrolbook.repro: {why}. The book's outputs were computed on an x86-64 AMD CPU "
-            "with AVX2 and no AVX-512; on other CPUs the trained agents, and the numbers that "
-            "follow from them, can differ from the book's (on an x86-64 CPU with "
-            "AVX-512, they did). See "
+            "and reproduce on x86-64 AMD CPUs with and without AVX-512; on other CPUs the "
+            "trained agents, and the numbers that follow from them, can differ from the "
+            "book's (on the AVX-512 CPU they were first computed on, they did). See "
             "README.md, 'Why the Makefile pins the CPU code path'.",
             RuntimeWarning,
             stacklevel=2,

@@ -134,9 +134,9 @@ def _pretend_cpu(monkeypatch, machine="x86_64", vendor="AuthenticAMD", avx512=Fa
 
 
 @pytest.mark.parametrize("kind, why", [
-    ({"avx512": True}, "this CPU has AVX-512"),
     ({"vendor": "GenuineIntel"}, "this CPU's vendor is GenuineIntel, not AuthenticAMD"),
-    ({"machine": "aarch64"}, "this CPU is aarch64, not x86-64"),
+    ({"vendor": "GenuineIntel", "avx512": True}, "this CPU's vendor is GenuineIntel, not AuthenticAMD"),
+    ({"machine": "aarch64"}, "this CPU's machine is aarch64, not x86-64"),
 ])
 def test_setup_warns_on_a_cpu_unlike_the_outputs_one(monkeypatch, restore_torch_state, kind, why):
     _pretend_cpu(monkeypatch, **kind)
@@ -145,9 +145,10 @@ def test_setup_warns_on_a_cpu_unlike_the_outputs_one(monkeypatch, restore_torch_
         repro.setup(seed=0)
 
 
-def test_setup_is_silent_about_the_cpu_on_the_outputs_kind(monkeypatch, restore_torch_state):
-    _pretend_cpu(monkeypatch, machine="AMD64")   # Windows' name for x86-64
-    assert repro.cpu_kind() == repro.OUTPUTS_CPU
+@pytest.mark.parametrize("avx512", [False, True])
+def test_setup_is_silent_about_the_cpu_on_the_outputs_kinds(monkeypatch, restore_torch_state, avx512):
+    _pretend_cpu(monkeypatch, machine="AMD64", avx512=avx512)   # Windows' name for x86-64
+    assert repro.cpu_kind() in repro.OUTPUTS_CPUS
     assert repro.outputs_cpu_mismatch() is None
     with warnings.catch_warnings(record=True) as seen:
         warnings.simplefilter("always")
@@ -157,7 +158,16 @@ def test_setup_is_silent_about_the_cpu_on_the_outputs_kind(monkeypatch, restore_
 
 def test_this_cpu_kind_is_read_not_assumed():
     kind = repro.cpu_kind()
-    assert set(kind) == set(repro.OUTPUTS_CPU) and kind["vendor"] and isinstance(kind["AVX512F"], bool)
+    assert all(set(kind) == set(k) for k in repro.OUTPUTS_CPUS)
+    assert kind["vendor"] and isinstance(kind["AVX512F"], bool)
+
+
+def test_a_combination_of_listed_values_that_is_not_listed_is_named(monkeypatch):
+    monkeypatch.setattr(repro, "OUTPUTS_CPUS", ({"machine": "x86_64", "vendor": "AuthenticAMD", "AVX512F": False},
+                                                {"machine": "x86_64", "vendor": "GenuineIntel", "AVX512F": True}))
+    _pretend_cpu(monkeypatch, avx512=True)
+    assert repro.outputs_cpu_mismatch() == ("this CPU (x86-64, AuthenticAMD, AVX-512) is not a "
+                                            "listed combination")
 
 
 def test_run_key_depends_on_the_kind_of_cpu(monkeypatch):
@@ -167,4 +177,6 @@ def test_run_key_depends_on_the_kind_of_cpu(monkeypatch):
     _pretend_cpu(monkeypatch)
     amd = runs.run_key(TrainConfig(), PatrolConfig())
     _pretend_cpu(monkeypatch, vendor="GenuineIntel", avx512=True)
+    assert runs.run_key(TrainConfig(), PatrolConfig()) != amd
+    _pretend_cpu(monkeypatch, avx512=True)   # a kind the outputs reproduce on keeps its own runs
     assert runs.run_key(TrainConfig(), PatrolConfig()) != amd

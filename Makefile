@@ -38,6 +38,11 @@ THREADS ?= 2
 export ATEN_CPU_CAPABILITY := avx2
 export ONEDNN_MAX_CPU_ISA := AVX2
 export NPY_DISABLE_CPU_FEATURES := X86_V4 AVX512_ICL AVX512_SPR
+# numpy's OpenBLAS picks its kernels by CPU model, which the pins above do not reach: on an AMD
+# with AVX-512 it would run AVX-512 kernels, and chapter 4's np.corrcoef then differs in its 16th
+# digit. These are the kernels and cache size it uses on the AMD without AVX-512.
+export OPENBLAS_CORETYPE := Haswell
+export OPENBLAS_L2_SIZE := 512
 export OMP_NUM_THREADS := $(THREADS)
 export MKL_NUM_THREADS := $(THREADS)
 export OPENBLAS_NUM_THREADS := $(THREADS)

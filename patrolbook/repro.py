@@ -10,14 +10,15 @@ exports, *before* torch or numpy is imported::
 
     ATEN_CPU_CAPABILITY=avx2  ONEDNN_MAX_CPU_ISA=AVX2
     NPY_DISABLE_CPU_FEATURES="X86_V4 AVX512_ICL AVX512_SPR"
+    OPENBLAS_CORETYPE=Haswell  OPENBLAS_L2_SIZE=512
     OMP_NUM_THREADS=MKL_NUM_THREADS=OPENBLAS_NUM_THREADS=PATROLBOOK_THREADS=<n>
     PYTHONHASHSEED=0
 
 These variables only work if they are set before the process starts, so this module can
 check them but cannot set them. :func:`setup` warns when they are missing (for example,
-a notebook opened outside ``make lab``). They fix the instruction set, not the BLAS kernels
-OpenBLAS and MKL pick by CPU model, so the promise is bit-for-bit on the kind of CPU the
-outputs were computed on, and on those checked since (:data:`OUTPUTS_CPUS`);
+a notebook opened outside ``make lab``). They fix the instruction set and numpy's OpenBLAS
+kernels, not the kernels MKL (torch) picks by CPU model, so the promise is bit-for-bit on the
+kind of CPU the outputs were computed on and on those checked since (:data:`OUTPUTS_CPUS`);
 :func:`setup` warns on any other.
 """
 
@@ -33,7 +34,7 @@ import numpy as np
 import torch
 
 __all__ = ["PINNING_ENV", "setup", "cpu_code_path", "report", "missing_pinning_env",
-           "outputs_cpu_mismatch", "cpu_kind", "OUTPUTS_CPUS"]
+           "outputs_cpu_mismatch", "cpu_kind", "openblas_core", "OUTPUTS_CPUS"]
 
 #: Environment variables the Makefile exports, with the value each one must have.
 #: ``None`` means "must be set, any value" (thread counts may be tuned in the Makefile).
@@ -41,6 +42,8 @@ PINNING_ENV: dict[str, str | None] = {
     "ATEN_CPU_CAPABILITY": "avx2",
     "ONEDNN_MAX_CPU_ISA": "AVX2",
     "NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL AVX512_SPR",
+    "OPENBLAS_CORETYPE": "Haswell",
+    "OPENBLAS_L2_SIZE": "512",
     "OMP_NUM_THREADS": None,
     "MKL_NUM_THREADS": None,
     "OPENBLAS_NUM_THREADS": None,
@@ -115,6 +118,21 @@ def _cpu_vendor() -> str:
     except OSError:
         pass
     return platform.processor() or "unknown"
+
+
+def openblas_core() -> str:
+    """The kernel family numpy's bundled OpenBLAS runs (``OPENBLAS_CORETYPE`` picks it), or
+    "unknown" where numpy is not linked to a bundled OpenBLAS."""
+    import ctypes
+    import glob
+    libs = glob.glob(os.path.join(os.path.dirname(np.__file__), os.pardir, "numpy.libs",
+                                  "libscipy_openblas*"))
+    try:
+        get = ctypes.CDLL(libs[0]).scipy_openblas_get_corename64_
+    except (IndexError, OSError, AttributeError):
+        return "unknown"
+    get.restype = ctypes.c_char_p
+    return get().decode()
 
 
 def _cpu_features() -> dict:
@@ -195,6 +213,7 @@ def cpu_code_path() -> dict:
         "numpy_AVX512F": bool(feats.get("AVX512F", False)),
         "numpy_AVX512_ICL": bool(feats.get("AVX512_ICL", False)),
         "numpy_AVX2": bool(feats.get("AVX2", False)),
+        "numpy_openblas_core": openblas_core(),
         "torch_threads": torch.get_num_threads(),
         "torch_interop_threads": torch.get_num_interop_threads(),
         "deterministic_algorithms": torch.are_deterministic_algorithms_enabled(),

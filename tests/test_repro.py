@@ -69,6 +69,11 @@ def test_numpy_avx512_dispatch_disabled():
     assert repro.cpu_code_path()["numpy_X86_V4"] is False
 
 
+def test_numpy_openblas_runs_the_pinned_kernels():
+    _require_pinning_env()
+    assert repro.cpu_code_path()["numpy_openblas_core"] == os.environ["OPENBLAS_CORETYPE"] == "Haswell"
+
+
 def test_threads_follow_patrolbook_threads(restore_torch_state):
     _require_pinning_env()
     want = int(os.environ["PATROLBOOK_THREADS"])

@@ -45,6 +45,9 @@ VARIANTS = {
     "pre-tanh0": dict(pre_tanh_penalty=0.0),
     "steps24k": dict(total_steps=24_000, buffer_capacity=24_000),
     "steps24k-every6": dict(total_steps=24_000, buffer_capacity=24_000, update_every=6),
+    "sigma0.3": dict(noise_sigma=0.3),
+    "lr5e-4": dict(lr_actor=5e-4, lr_critic=5e-4),
+    "reward-scale20": dict(reward_scale=20.0),
 }
 
 

@@ -19,10 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from patrolbook.baselines import (actor_policy, constant_policy, make_env, mean_return, oracle_policy,
-                                  random_policy, rollout, speed_grid, speed_search)
+from patrolbook.baselines import (actor_policy, best_constant_speed, constant_policy, make_env, mean_return,
+                                  oracle_policy, random_policy, rollout)
 from patrolbook.config import PatrolConfig
-from patrolbook.env import ENV_ID
 from patrolbook.seeds import EVAL_SEED0, TUNING_SEEDS, check_eval_seeds, eval_seeds
 from patrolbook.storage import atomic_write_text, source_digest
 
@@ -107,7 +106,7 @@ def write_baselines(cache: str | os.PathLike, cfg: PatrolConfig, seeds, value: d
 def compute_baselines(cfg: PatrolConfig, seeds) -> dict:
     seeds = check_eval_seeds(seeds)
     env = make_env(cfg)
-    v_const, _, _ = speed_search(cfg, ENV_ID, constant_policy, speed_grid(cfg), TUNING_SEEDS)
+    v_const, _, _ = best_constant_speed(cfg)
     return {
         "oracle": mean_return(env, oracle_policy(cfg), seeds),
         "const": mean_return(env, constant_policy(v_const, cfg), seeds),

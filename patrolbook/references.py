@@ -27,8 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .baselines import (SPEED_GRID_STEP, Policy, actor_policy, constant_policy, greedy_policy,
-                        make_env, random_policy, rollout, speed_grid, speed_search)
+from .baselines import (SPEED_GRID_STEP, Policy, actor_policy, best_constant_speed, constant_policy,
+                        greedy_policy, make_env, random_policy, rollout, speed_grid, speed_search)
 from . import parallel
 from .config import PatrolConfig
 from .env import ENV_ID_V1, speed_to_action
@@ -132,8 +132,7 @@ def physical_references(cfg: PatrolConfig | None = None, seeds=range(EVAL_SEED0,
     entries = _read(cache)
     found = {e.get("seed"): e for e in entries if e.get("key") == key}
     if "const" not in found:
-        v_const, _, _ = speed_search(cfg, ENV_ID_V1, constant_policy, speed_grid(cfg), TUNING_SEEDS,
-                                     workers)
+        v_const, _, _ = best_constant_speed(cfg, env_id=ENV_ID_V1, workers=workers)
         found["const"] = {"key": key, "seed": "const", "const_speed": v_const}
         entries = _write(cache, entries, found["const"])
     if "cap" not in found:

@@ -141,7 +141,7 @@ def test_references_cached_per_seed(tmp_path, monkeypatch):
 
     def fail(*args, **kwargs):
         raise AssertionError("recomputed a cached reference")
-    for name in ("optimal_plan", "speed_search", "tune_cap"):  # every way to compute one
+    for name in ("optimal_plan", "best_constant_speed", "speed_search", "tune_cap"):  # every way to compute one
         monkeypatch.setattr(references, name, fail)
     monkeypatch.setattr(references.parallel, "pool_map", fail)
     again = references.physical_references(cfg, [SEED], cache)

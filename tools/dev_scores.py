@@ -48,6 +48,13 @@ VARIANTS = {
     "sigma0.3": dict(noise_sigma=0.3),
     "lr5e-4": dict(lr_actor=5e-4, lr_critic=5e-4),
     "reward-scale20": dict(reward_scale=20.0),
+    "hidden256": dict(hidden=256),
+    "c2-64": dict(c2=64),
+    "polyak0.98": dict(polyak=0.98),
+    "learning-starts2000": dict(learning_starts=2_000),
+    "bilinear": dict(bilinear_critic=True),
+    "online": dict(deploy="online"),
+    "two-encoders": dict(shared_encoder=False),
 }
 
 
@@ -75,7 +82,7 @@ def main() -> None:
           f"causal {ref['normalized']['causal']:.3f}")
     for v in args.variants:
         row = [scores[f"{v}/{s}"] for s in seeds]
-        print(f"{v:<16}" + " / ".join(f"{x:.3f}" for x in row) + f"   mean {np.mean(row):.3f}")
+        print(f"{v:<20}" + " / ".join(f"{x:.3f}" for x in row) + f"   mean {np.mean(row):.3f}")
     with open(args.out, "w") as f:
         json.dump(scores, f, indent=1)
 

@@ -55,6 +55,9 @@ VARIANTS = {
     "bilinear": dict(bilinear_critic=True),
     "online": dict(deploy="online"),
     "two-encoders": dict(shared_encoder=False),
+    "actor-lr1e-4": dict(lr_actor=1e-4),
+    "actor-lr3e-4": dict(lr_actor=3e-4),
+    "reward-scale5": dict(reward_scale=5.0),
 }
 
 

@@ -151,9 +151,11 @@ bench: $(STAMP)
 
 # How the physical patrol's defaults were chosen: each variant (one change from the defaults)
 # trained on seeds 0, 1 and 2 and scored on the development patrols, never the evaluation ones.
+# VARIANTS=all DEV_OUT=book/data/dev_scores.json rewrites the record chapter 9 prints and checks.
 VARIANTS ?= default
+DEV_OUT ?= dev_scores.json
 dev-scores: $(STAMP)
-	$(AGG) $(PY) tools/dev_scores.py $(VARIANTS)
+	$(AGG) $(PY) tools/dev_scores.py $(VARIANTS) --out $(DEV_OUT)
 
 # Mutation testing (not part of `make test`): mutmut (the dev extra, pinned in pyproject.toml)
 # mutates the functions below one change at a time and runs the unit tests that cover each

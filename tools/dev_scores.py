@@ -6,13 +6,16 @@ training seeds and on development patrols only: Chapter 8's tuning patrols (seed
 are never used here. Each variant is one change from the defaults:
 
     make dev-scores VARIANTS="default ou gamma0.99"
+    make dev-scores VARIANTS=all DEV_OUT=book/data/dev_scores.json   # chapter 9's record
 
 trains the runs that are not in the run cache (`.cache/runs`, two at a time, about two
 minutes each on two cores), prints each run's normalized score on the development patrols
 (0: the best constant speed, 1: the hindsight optimum, as in Chapter 8) and the mean over the
-seeds, and writes them to `dev_scores.json`. The Makefile target sets the pinned environment
-(threads, CPU code path) that makes the runs those of the book. The references on these
-patrols are cached in `.cache/runs/references_dev.json` (about two minutes the first time).
+seeds, and writes them, with the references and the digest of the training code, to `--out`
+(`dev_scores.json`). `book/data/dev_scores.json` is the record of every variant that chapter 9
+prints and checks. The Makefile target sets the pinned environment (threads, CPU code path)
+that makes the runs those of the book. The references on these patrols join the book's cache,
+`.cache/runs/references_v1.json` (about a minute for the ten patrols the first time).
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ import json
 
 import numpy as np
 
-from patrolbook import baselines, references, runs
+from patrolbook import baselines, references, runs, storage
 from patrolbook.config import PatrolConfig, TrainConfig
 from patrolbook.env import ENV_ID_V1
 from patrolbook.evaluate import normalized_score
@@ -31,6 +34,10 @@ DEV_SEEDS = [*range(90_000, 90_005), *range(95_000, 95_005)]
 OU = dict(noise="ou", noise_sigma=0.2, noise_sigma_final=0.05, ou_theta=0.15)
 VARIANTS = {
     "default": {},
+    # Two earlier defaults, each reverted on its own: 8,000 steps with an update every step,
+    # and the heads' trunk with constant learning rates and noise.
+    "steps8k-every1": dict(total_steps=8_000, update_every=1),
+    "trunk-constant-rates": dict(layer_norm=True, lr_final_fraction=1.0, noise_sigma_final=None),
     "trunk": dict(layer_norm=True),
     "constant-rates": dict(lr_final_fraction=1.0, noise_sigma_final=None),
     "decay-to-zero": dict(lr_final_fraction=0.0, noise_sigma_final=0.0),
@@ -69,13 +76,16 @@ def dev_score(actor, env, ref) -> float:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("variants", nargs="+", choices=sorted(VARIANTS))
+    p.add_argument("variants", nargs="+", choices=["all", *sorted(VARIANTS)],
+                   help='names from VARIANTS, or "all"')
     p.add_argument("--seeds", default="0,1,2", help="training seeds, comma-separated")
     p.add_argument("--out", default="dev_scores.json")
     args = p.parse_args()
     seeds = [int(s) for s in args.seeds.split(",")]
+    if "all" in args.variants:
+        args.variants = list(VARIANTS)
     cfg = PatrolConfig()
-    ref = references.physical_references(cfg, DEV_SEEDS, cache=runs.cache_dir() / "references_dev.json")
+    ref = references.physical_references(cfg, DEV_SEEDS, cache=runs.cache_dir() / "references_v1.json")
     tcfg = TrainConfig.for_env(ENV_ID_V1)
     keys = [(v, s) for v in args.variants for s in seeds]
     trained = runs.train_many([tcfg.replace(seed=s, **VARIANTS[v]) for v, s in keys], cfg)
@@ -86,8 +96,13 @@ def main() -> None:
     for v in args.variants:
         row = [scores[f"{v}/{s}"] for s in seeds]
         print(f"{v:<20}" + " / ".join(f"{x:.3f}" for x in row) + f"   mean {np.mean(row):.3f}")
+    record = {"training_source": storage.source_digest(runs.TRAINING_MODULES),
+              "dev_seeds": DEV_SEEDS, "references": ref["normalized"], "seeds": seeds,
+              "variants": {v: {"changes": VARIANTS[v], "scores": [scores[f"{v}/{s}"] for s in seeds]}
+                           for v in args.variants}}
     with open(args.out, "w") as f:
-        json.dump(scores, f, indent=1)
+        json.dump(record, f, indent=1)
+        f.write("\n")
 
 
 if __name__ == "__main__":

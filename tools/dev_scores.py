@@ -15,7 +15,7 @@ seeds, and writes them, with the references and the digest of the training code,
 (`dev_scores.json`). `book/data/dev_scores.json` is the record of every variant that chapter 9
 prints and checks. The Makefile target sets the pinned environment (threads, CPU code path)
 that makes the runs those of the book. The references on these patrols join the book's cache,
-`.cache/runs/references_v1.json` (about a minute for the ten patrols the first time).
+`.cache/runs/references_v1.json` (about a minute the first time, once chapter 8 has run).
 """
 
 from __future__ import annotations
@@ -95,7 +95,7 @@ def main() -> None:
           f"causal {ref['normalized']['causal']:.3f}")
     for v in args.variants:
         row = [scores[f"{v}/{s}"] for s in seeds]
-        print(f"{v:<20}" + " / ".join(f"{x:.3f}" for x in row) + f"   mean {np.mean(row):.3f}")
+        print(f"{v:<22}" + " / ".join(f"{x:.3f}" for x in row) + f"   mean {np.mean(row):.3f}")
     record = {"training_source": storage.source_digest(runs.TRAINING_MODULES),
               "dev_seeds": DEV_SEEDS, "references": ref["normalized"], "seeds": seeds,
               "variants": {v: {"changes": VARIANTS[v], "scores": [scores[f"{v}/{s}"] for s in seeds]}

@@ -25,12 +25,12 @@ import json
 
 import numpy as np
 
-from patrolbook import baselines, references, runs, storage
+from patrolbook import baselines, references, runs, seeds, storage
 from patrolbook.config import PatrolConfig, TrainConfig
 from patrolbook.env import ENV_ID_V1
 from patrolbook.evaluate import normalized_score
 
-DEV_SEEDS = [*range(90_000, 90_005), *range(95_000, 95_005)]
+DEV_SEEDS = [*seeds.TUNING_SEEDS, *seeds.validation_seeds(5)]   # 90,000-90,004, 95,000-95,004
 OU = dict(noise="ou", noise_sigma=0.2, noise_sigma_final=0.05, ou_theta=0.15)
 VARIANTS = {
     "default": {},
@@ -81,24 +81,24 @@ def main() -> None:
     p.add_argument("--seeds", default="0,1,2", help="training seeds, comma-separated")
     p.add_argument("--out", default="dev_scores.json")
     args = p.parse_args()
-    seeds = [int(s) for s in args.seeds.split(",")]
+    train_seeds = [int(s) for s in args.seeds.split(",")]
     if "all" in args.variants:
         args.variants = list(VARIANTS)
     cfg = PatrolConfig()
     ref = references.physical_references(cfg, DEV_SEEDS, cache=runs.cache_dir() / "references_v1.json")
     tcfg = TrainConfig.for_env(ENV_ID_V1)
-    keys = [(v, s) for v in args.variants for s in seeds]
+    keys = [(v, s) for v in args.variants for s in train_seeds]
     trained = runs.train_many([tcfg.replace(seed=s, **VARIANTS[v]) for v, s in keys], cfg)
     env = baselines.make_env(cfg, ENV_ID_V1)
     scores = {f"{v}/{s}": dev_score(r.actor, env, ref) for (v, s), r in zip(keys, trained)}
     print(f"development patrols: greedy {ref['normalized']['greedy']:.3f}, "
           f"causal {ref['normalized']['causal']:.3f}")
     for v in args.variants:
-        row = [scores[f"{v}/{s}"] for s in seeds]
+        row = [scores[f"{v}/{s}"] for s in train_seeds]
         print(f"{v:<22}" + " / ".join(f"{x:.3f}" for x in row) + f"   mean {np.mean(row):.3f}")
     record = {"training_source": storage.source_digest(runs.TRAINING_MODULES),
-              "dev_seeds": DEV_SEEDS, "references": ref["normalized"], "seeds": seeds,
-              "variants": {v: {"changes": VARIANTS[v], "scores": [scores[f"{v}/{s}"] for s in seeds]}
+              "dev_seeds": DEV_SEEDS, "references": ref["normalized"], "seeds": train_seeds,
+              "variants": {v: {"changes": VARIANTS[v], "scores": [scores[f"{v}/{s}"] for s in train_seeds]}
                            for v in args.variants}}
     with open(args.out, "w") as f:
         json.dump(record, f, indent=1)

@@ -1,6 +1,7 @@
 """The hindsight-optimal planner and the references on the physical patrol (v1)."""
 
 import json
+import math
 
 import gymnasium as gym
 import numpy as np
@@ -120,6 +121,78 @@ def test_grid_respects_the_limit_and_validates():
         planner.Grid.make(CFG, 0.0)
     with pytest.raises(ValueError, match="levels_per_step"):
         planner.Grid.make(CFG, planner.DS, 0)
+
+
+def _scalar_backup(e_of_cell, V_next, cfg, grid):
+    """One backup of the planner's equation, state by state in plain Python: the levels in
+    reach and the frame's v* (if in reach) as candidates, V_next linear in s and in v."""
+    J, K = V_next.shape
+    v, dv, step = grid.speeds, grid.speeds[1] - grid.speeds[0], cfg.a_max / cfg.fps
+
+    def V_at(s, u):
+        pos = s / grid.ds
+        j0 = math.floor(pos)
+        a = pos - j0
+        lev = min(max((u - v[0]) / dv, 0.0), K - 1.0)
+        k0 = min(math.floor(lev), K - 2)
+        b = lev - k0
+        row = lambda j: (1 - b) * V_next[j % J, k0] + b * V_next[j % J, k0 + 1]
+        return (1 - a) * row(j0) + a * row(j0 + 1)
+
+    V = np.empty((J, K))
+    for j in range(J):
+        e, s = float(e_of_cell[j]), j * grid.ds
+        v_star = min(max(cfg.e_d * cfg.fps * cfg.w_fov / e, cfg.v_min), cfg.v_max)
+        for k in range(K):
+            cands = [float(v[kk]) for kk in range(max(0, k - grid.reach), min(K, k + grid.reach + 1))]
+            if abs(v_star - v[k]) <= step * (1 + 1e-9):
+                cands.append(v_star)
+            V[j, k] = max(-abs(cfg.e_d - e * u / (cfg.fps * cfg.w_fov)) + V_at(s + u / cfg.fps, u)
+                          for u in cands)
+    return V
+
+
+def test_backward_equals_a_state_by_state_backup():
+    """planner.backward, vectorised, against the same equation solved one state at a time,
+    on a short aisle and a random field (three steps from V_T = 0)."""
+    cfg = CFG.replace(aisle_length=12.0, n_zones=1, horizon=3)
+    grid = planner.Grid.make(cfg)
+    n_windows = int(round((cfg.aisle_length - cfg.w_fov) * cfg.px_per_m)) + 1
+    E = np.random.default_rng(0).uniform(0.2, 3.0, (cfg.horizon, n_windows))
+    cols = planner.footprint_column(planner.fold(np.arange(grid.n_cells) * grid.ds, cfg), cfg, n_windows)
+    V = planner.backward(E, cfg, grid)
+    assert V.shape == (cfg.horizon + 1, grid.n_cells, len(grid.speeds)) and V.dtype == np.float32
+    want = np.zeros((grid.n_cells, len(grid.speeds)))
+    assert np.all(V[cfg.horizon] == 0)
+    for t in range(cfg.horizon - 1, -1, -1):
+        want = _scalar_backup(E[t, cols], want, cfg, grid)
+        np.testing.assert_allclose(V[t], want, rtol=0, atol=1e-5)   # V is stored as float32
+    assert np.ptp(V[0]) > 0.01   # the field varies: a wrong index would show
+
+
+def test_footprint_column_at_the_ends_is_the_cameras():
+    env = gym.make(ENV_ID_V1)
+    env.reset(seed=SEED)
+    world, camera = env.unwrapped.world, env.unwrapped.camera
+    n = int(round((CFG.aisle_length - CFG.w_fov) * CFG.px_per_m)) + 1
+    x_min, x_max = CFG.w_fov / 2, CFG.aisle_length - CFG.w_fov / 2
+    for x in (x_min, x_min + 1.0, x_max - 1.0, x_max):
+        world.robot.position = (x, world.rail_y)
+        assert planner.footprint_column(x, CFG, n) == camera.origin(world)[0]
+    np.testing.assert_array_equal(planner.footprint_column([x_min - 1, x_min, x_max, x_max + 1], CFG, n),
+                                  [0, 0, n - 1, n - 1])
+
+
+def test_field_follows_the_config_it_is_given():
+    """A config with other people gives another floor, and the field follows it."""
+    cfg = CFG.replace(horizon=40, n_wanderers=4, people_per_zone=(2, 3))
+    E = planner.entropy_field(cfg, SEED)
+    env = gym.make(ENV_ID_V1, config=cfg)
+    _, info = env.reset(seed=SEED)
+    for t in range(cfg.horizon):
+        c0, _ = env.unwrapped.camera.origin(env.unwrapped.world)
+        assert E[t, c0] == pytest.approx(info["entropy"], abs=1e-12)
+        _, _, _, _, info = env.step(np.array([1.0], np.float32))
 
 
 def test_fold_reflects_at_the_ends():

@@ -174,6 +174,9 @@ def test_evaluate_scores_a_v1_run_against_the_optimum_and_greedy(tmp_path, capsy
     assert len(out["agent_returns"]) == 2
     assert out["agent"] == pytest.approx(np.mean(out["agent_returns"]))
     assert out["normalized_score"] == pytest.approx((out["agent"] + 4.5) / 4.0)
+    want = dict(optimum=-0.5, causal=-1.0, greedy=-2.0, best_constant=-4.5, random=-9.0,
+                best_constant_speed=0.5, causal_score=0.875, episodes=2, seeds=[100_000, 100_001])
+    assert {k: out[k] for k in want} == want   # every reference reported as the references give it
 
 
 def _v1_actor(seed=0, **changes):

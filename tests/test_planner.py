@@ -82,6 +82,18 @@ def test_plan_replayed_in_the_env_earns_what_the_planner_reports(plan):
     assert sum(rewards) == pytest.approx(plan.ret, abs=1e-9)
 
 
+def test_plan_replays_in_the_env_through_turn_backs():
+    """On a short aisle the robot turns back at both ends within the episode: the plan's
+    positions, directions and rewards must follow the env's through each turn."""
+    cfg = CFG.replace(aisle_length=12.0, n_zones=1, horizon=250, n_wanderers=0, people_per_zone=(2, 3))
+    plan = planner.optimal_plan(cfg, SEED)
+    env = gym.make(ENV_ID_V1, config=cfg)
+    ro = rollout(env, lambda obs, info, a=iter(plan.actions(cfg)): next(a), SEED)
+    assert np.count_nonzero(np.diff(ro.directions)) >= 2   # turned back at both ends
+    np.testing.assert_array_equal(ro.speeds, plan.speeds)
+    np.testing.assert_allclose(ro.rewards, plan.rewards, rtol=0, atol=1e-12)
+
+
 def test_plan_respects_the_acceleration_limit(plan):
     step = SHORT.a_max / SHORT.fps
     dv = np.diff(np.concatenate([[SHORT.v_min], plan.speeds]))
@@ -225,6 +237,21 @@ def test_references_cached_per_seed(tmp_path, monkeypatch):
         references.physical_references(cfg.replace(a_max=1.0), [SEED], cache)
     with pytest.raises(ValueError, match="seeds"):
         references.physical_references(cfg, [-1], cache)
+
+
+def test_reference_cache_key_changes_with_each_thing_the_references_depend_on(monkeypatch):
+    base = references.cache_key(CFG)
+    assert json.loads(json.dumps(base)) == base   # compared with keys read back from JSON
+    changed = [references.cache_key(CFG.replace(a_max=1.0))]
+    for name, value in (("DS", planner.DS / 2), ("LEVELS_PER_STEP", 3), ("CAUSAL_BAND", 8),
+                        ("TUNING_SEEDS", (90_000,))):
+        with monkeypatch.context() as m:
+            m.setattr(references, name, value)
+            changed.append(references.cache_key(CFG))
+    with monkeypatch.context() as m:
+        m.setattr(references, "source_digest", lambda modules: "other code")
+        changed.append(references.cache_key(CFG))
+    assert all(key != base for key in changed)
 
 
 def test_causal_policy_keeps_under_its_cap_and_validates_it():

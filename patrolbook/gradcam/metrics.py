@@ -169,7 +169,9 @@ class SanityResult:
 
 
 def _reinit_module(module: nn.Module, seed: int) -> None:
-    """Re-draw a module's parameters from its initialisation distribution, seeded.
+    """Re-draw a module's parameters with each layer's default initialisation, seeded (not
+    necessarily the distribution the network started from: a layer initialised otherwise, such
+    as the actor's small output layer, gets its default range).
 
     Uses ``reset_parameters`` (the layer's default init) under a forked torch RNG, so
     the global RNG state is left as found. Parameters of modules without it are drawn

@@ -3,6 +3,7 @@
 import json
 import math
 
+import cv2
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -12,7 +13,7 @@ from patrolbook import planner, references
 from patrolbook.baselines import constant_policy, greedy_policy, make_env, rollout
 from patrolbook.references import causal_policy
 from patrolbook.config import PatrolConfig
-from patrolbook.env import ENV_ID_V1
+from patrolbook.env import ENV_ID_V1, speed_to_action
 from patrolbook.reward import entropy, reward
 
 CFG = PatrolConfig()
@@ -82,16 +83,45 @@ def test_plan_replayed_in_the_env_earns_what_the_planner_reports(plan):
     assert sum(rewards) == pytest.approx(plan.ret, abs=1e-9)
 
 
+TURNS = CFG.replace(aisle_length=12.0, n_zones=1, horizon=250, n_wanderers=0, people_per_zone=(2, 3))
+"""A short aisle with few people: the robot turns back at both ends within the episode."""
+
+
 def test_plan_replays_in_the_env_through_turn_backs():
-    """On a short aisle the robot turns back at both ends within the episode: the plan's
-    positions, directions and rewards must follow the env's through each turn."""
-    cfg = CFG.replace(aisle_length=12.0, n_zones=1, horizon=250, n_wanderers=0, people_per_zone=(2, 3))
+    """The plan's positions, directions and rewards follow the env's through each turn."""
+    cfg = TURNS
     plan = planner.optimal_plan(cfg, SEED)
     env = gym.make(ENV_ID_V1, config=cfg)
     ro = rollout(env, lambda obs, info, a=iter(plan.actions(cfg)): next(a), SEED)
     assert np.count_nonzero(np.diff(ro.directions)) >= 2   # turned back at both ends
     np.testing.assert_array_equal(ro.speeds, plan.speeds)
     np.testing.assert_allclose(ro.rewards, plan.rewards, rtol=0, atol=1e-12)
+
+
+def test_plan_takes_the_best_candidate_at_its_unfolded_position():
+    """At every step the plan's speed maximises r + V_{t+1} among the levels in reach and the
+    frame's v*, with V_{t+1} read at the distance driven so far (mod one round trip), which
+    this test counts from the speeds, not from the position and direction as forward does."""
+    cfg = TURNS
+    E = planner.entropy_field(cfg, SEED)
+    grid = planner.Grid.make(cfg)
+    V = planner.backward(E, cfg, grid)
+    plan = planner.forward(E, V, cfg, grid, SEED)
+    s = np.r_[0.0, np.cumsum(plan.speeds[:-1] / cfg.fps)] % grid.round_trip
+    v_prev = np.r_[cfg.v_min, plan.speeds[:-1]]
+    step = cfg.a_max / cfg.fps
+
+    def q(t, v):
+        e = E[t, planner.footprint_column(plan.positions[t], cfg, E.shape[1])]
+        return reward(e, v, cfg.e_d, cfg.fps, cfg.w_fov) + planner.interpolate(
+            V[t + 1], s[t] + v / cfg.fps, v, grid)
+    for t in range(cfg.horizon):
+        e = E[t, planner.footprint_column(plan.positions[t], cfg, E.shape[1])]
+        v_star = np.clip(cfg.e_d * cfg.fps * cfg.w_fov / e, cfg.v_min, cfg.v_max)
+        cand = np.append(grid.speeds[np.abs(grid.speeds - v_prev[t]) <= step * (1 + 1e-9)],
+                         np.clip(v_star, v_prev[t] - step, v_prev[t] + step))
+        assert q(t, plan.speeds[t]) >= q(t, cand).max() - 1e-6, t
+    assert (np.diff(planner.fold(s, cfg)) < 0).any()   # the path turns back: s is tested there too
 
 
 def test_plan_respects_the_acceleration_limit(plan):
@@ -129,6 +159,10 @@ def test_grid_respects_the_limit_and_validates():
         assert grid.speeds[0] == CFG.v_min and grid.speeds[-1] == CFG.v_max
         assert grid.reach >= m and grid.reach * dv.max() <= CFG.a_max / CFG.fps + 1e-12
         assert grid.n_cells * grid.ds == pytest.approx(2 * (CFG.aisle_length - CFG.w_fov))
+        # the range divides into whole steps at the defaults: exactly m levels per a_max/fps
+        np.testing.assert_allclose(dv, CFG.a_max / CFG.fps / m, rtol=1e-12)
+        assert grid.ds == planner.DS   # one round trip divides into whole cells
+    assert planner.Grid.make(CFG, 0.3).ds == pytest.approx(0.3, rel=0.01)   # else the nearest that does
     with pytest.raises(ValueError, match="ds"):
         planner.Grid.make(CFG, 0.0)
     with pytest.raises(ValueError, match="levels_per_step"):
@@ -263,6 +297,58 @@ def test_causal_policy_keeps_under_its_cap_and_validates_it():
     for bad in (0.1, 2.5):
         with pytest.raises(ValueError, match="v_cap"):
             causal_policy(SHORT, v_cap=bad)
+
+
+def _causal_by_hand(image, cfg, band):
+    """(command travelling left, travelling right), m/s: the floor beyond each edge repeats that
+    edge's `band` columns; from every frame d = 0 .. w_fov ahead, the fastest speed that can
+    still brake to its v* in time. Entropies from np.unique counts, independent of cv2."""
+    g = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+    n = g.shape[1]
+    ext = np.concatenate([np.tile(g[:, :band], (1, n // band)), g, np.tile(g[:, -band:], (1, n // band))], axis=1)
+
+    def v_star(k):   # oracle speed of the frame k columns on (k < 0: to the left)
+        _, counts = np.unique(ext[:, n + k:2 * n + k], return_counts=True)
+        p_ = counts / counts.sum()
+        e = float(-(p_ * np.log2(p_)).sum())
+        return min(max(cfg.e_d * cfg.fps * cfg.w_fov / e, cfg.v_min), cfg.v_max)
+    d = lambda k: k / cfg.px_per_m
+    return tuple(min(math.sqrt(v_star(sign * k) ** 2 + 2 * cfg.a_max * d(k)) for k in range(n + 1))
+                 for sign in (-1, 1))
+
+
+def test_causal_policy_commands_what_its_priors_give_by_hand():
+    cfg = CFG.replace(a_max=0.05)   # slow braking: the floor ahead, not only this frame, sets the command
+    env = make_env(cfg, ENV_ID_V1)
+    obs, info = env.reset(seed=SEED)
+    empty = env.unwrapped.camera.frame(env.unwrapped.world, exclude=range(len(env.unwrapped.world.people)))
+    rng = np.random.default_rng(0)
+    n, band = cfg.frame_size, 16
+    palette = rng.integers(0, 256, (6, 3), dtype=np.uint8)       # a crowd of six colours
+    commands = []
+    for cols in (slice(n - 8, n), slice(0, 8), slice(24, 40)):     # at the right edge, the left, the middle
+        image = empty.copy()
+        image[:, cols] = palette[rng.integers(0, 6, image[:, cols].shape[:2])]
+        left, right = _causal_by_hand(image, cfg, band)
+        commands.append((left, right))
+        act = lambda policy, direction: float(policy({"image": image}, {"direction": direction})[0])
+        both = causal_policy(cfg, band=band)
+        assert act(both, 1.0) == act(both, -1.0) == pytest.approx(float(speed_to_action(min(left, right), cfg)), abs=1e-9)
+        directed = causal_policy(cfg, band=band, knows_direction=True)
+        assert act(directed, 1.0) == pytest.approx(float(speed_to_action(right, cfg)), abs=1e-9)
+        assert act(directed, -1.0) == pytest.approx(float(speed_to_action(left, cfg)), abs=1e-9)
+        capped = causal_policy(cfg, v_cap=0.5, band=band)
+        assert act(capped, 1.0) == pytest.approx(float(speed_to_action(min(left, right, 0.5), cfg)), abs=1e-9)
+    (l_r, r_r), (l_l, r_l), _ = commands
+    dense = rng.integers(0, 256, empty.shape, dtype=np.uint8)      # v* below v_min everywhere
+    for image, want in ((empty, 1.0), (dense, -1.0)):                 # actions stay in [-1, 1]
+        assert float(causal_policy(cfg)({"image": image}, {})[0]) == pytest.approx(want, abs=1e-12)
+    assert cfg.v_min < r_r < l_r and cfg.v_min < l_l < r_l   # the crowd continues beyond its edge
+    for ok in (1, n):
+        causal_policy(cfg, band=ok)
+    for bad in (0, n + 1):
+        with pytest.raises(ValueError, match="band"):
+            causal_policy(cfg, band=bad)
 
 
 def test_tune_cap_picks_the_best_cap_on_the_tuning_seeds():

@@ -113,7 +113,8 @@ def fig4(rollout, marks, maps, vmax: float, v_range=None, title: str | None = No
 def patrol_animation(path, rollout, overviews, steps, fps: int = 10, dpi: int = 80,
                      title: str | None = None) -> int:
     """Write an animated GIF of a patrol: the aisle from above, the camera frame and the
-    speed trace of the agent (over the oracle's, in grey) up to the current step.
+    speed trace of the agent, with the oracle's drawn over it in a thin dark grey (visible
+    where the two coincide), up to the current step.
 
     ``overviews[i]`` is ``env.render()`` (the aisle from above) at step ``steps[i]`` of
     ``rollout`` (which needs ``frames``). The layout (axes, labels, zones, legend) is drawn
@@ -139,8 +140,8 @@ def patrol_animation(path, rollout, overviews, steps, fps: int = 10, dpi: int = 
         _paste(img, box_o, overviews[i], cv2.INTER_AREA)
         _paste(img, box_f, rollout.frames[t], cv2.INTER_NEAREST)
         if t > 0:
-            cv2.polylines(img, [pts_o[:t + 1]], False, (115, 115, 115), 1, cv2.LINE_AA, 4)
             cv2.polylines(img, [pts[:t + 1]], False, colour, 2, cv2.LINE_AA, 4)
+            cv2.polylines(img, [pts_o[:t + 1]], False, (60, 60, 60), 1, cv2.LINE_AA, 4)
         cv2.circle(img, tuple(int(v) for v in pts[t]), 4 * 16, (214, 39, 40), -1, cv2.LINE_AA, 4)
         out.append(Image.fromarray(img).quantize(colors=64, method=Image.Quantize.MEDIANCUT,
                                                  dither=Image.Dither.NONE))
@@ -170,7 +171,7 @@ def _animation_layout(rollout, overview, t0: int, dpi: int, title: str | None):
                    fontsize=9)
     ax_f.set_title("camera frame", fontsize=9)
     shade_zones(ax_s, rollout.zones)
-    ax_s.plot([], [], color="0.45", lw=1.0, label="oracle $v^*$")
+    ax_s.plot([], [], color="0.24", lw=1.0, label="oracle $v^*$")
     ax_s.plot([], [], color="tab:blue", lw=1.4, label="agent")
     lo = min(rollout.speeds.min(), rollout.oracle_speeds.min())
     hi = max(rollout.speeds.max(), rollout.oracle_speeds.max())
@@ -179,7 +180,8 @@ def _animation_layout(rollout, overview, t0: int, dpi: int, title: str | None):
     ax_s.set_xlabel("position along the rail (m)", fontsize=8)
     ax_s.set_ylabel("speed (m/s)", fontsize=8)
     ax_s.tick_params(labelsize=7)
-    ax_s.legend(loc="upper center", fontsize=7, ncol=3)
+    ax_s.legend(loc="lower center", bbox_to_anchor=(0.5, 1.0), fontsize=7, ncol=3,
+                frameon=False)  # above the axes: the traces never run under it
     fig.canvas.draw()
     base = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
     H = base.shape[0]

@@ -146,3 +146,18 @@ def test_v1_same_seed_bit_identical():
             out.append((r, info["speed"], obs["image"].tobytes()))
         return out
     assert episode() == episode()
+
+
+def test_step_before_reset_says_so(env):
+    with pytest.raises(RuntimeError, match="call reset"):
+        env.unwrapped.step(act(1.0))
+
+
+def test_speed_to_action_is_float64_for_the_observations_float32_speed():
+    """The observation carries the speed as float32; its action is computed in float64."""
+    from patrolbook.env import action_to_speed
+    v = np.float32(1.3)
+    a = speed_to_action(v, CFG)
+    want = 2 * (float(v) - CFG.v_min) / (CFG.v_max - CFG.v_min) - 1
+    assert a.dtype == np.float64 and a == pytest.approx(want, abs=1e-15)
+    assert action_to_speed(float(a), CFG) == pytest.approx(float(v), abs=1e-15)

@@ -157,7 +157,11 @@ def test_evaluate_scores_a_v1_run_against_the_optimum_and_greedy(tmp_path, capsy
     cfg = TrainConfig.for_env(ENV_ID_V1, total_steps=40, learning_starts=20, **TINY)
     env_cfg = PatrolConfig(horizon=20, frame_size=32)
     torch.manual_seed(0)
-    save_checkpoint(tmp_path / "checkpoint.pt", build_actor_critic(cfg), cfg, env_cfg, step=40)
+    ac = build_actor_critic(cfg)
+    save_checkpoint(tmp_path / "checkpoint.pt", ac, cfg, env_cfg, step=40)
+    from patrolbook.baselines import actor_policy, make_env, rollout
+    env = make_env(env_cfg, ENV_ID_V1)
+    by_hand = [rollout(env, actor_policy(ac.actor.eval()), s).ret for s in (100_000, 100_001)]
     seen = {}
 
     def fake(cfg_, seeds, cache):  # the references are the planner's: tested in test_planner
@@ -171,7 +175,7 @@ def test_evaluate_scores_a_v1_run_against_the_optimum_and_greedy(tmp_path, capsy
     assert seen["cfg"] == env_cfg and seen["seeds"] == [100_000, 100_001]
     assert seen["cache"] == tmp_path / "references_v1.json"
     assert out["env_id"] == ENV_ID_V1 and out["greedy_score"] == pytest.approx(0.625)
-    assert len(out["agent_returns"]) == 2
+    assert out["agent_returns"] == pytest.approx(by_hand, abs=1e-12)   # on the run's patrol, those seeds
     assert out["agent"] == pytest.approx(np.mean(out["agent_returns"]))
     assert out["normalized_score"] == pytest.approx((out["agent"] + 4.5) / 4.0)
     want = dict(optimum=-0.5, causal=-1.0, greedy=-2.0, best_constant=-4.5, random=-9.0,

@@ -271,6 +271,8 @@ def test_references_cached_per_seed(tmp_path, monkeypatch):
         references.physical_references(cfg.replace(a_max=1.0), [SEED], cache)
     with pytest.raises(ValueError, match="seeds"):
         references.physical_references(cfg, [-1], cache)
+    with pytest.raises(ValueError, match="at least one seed"):
+        references.physical_references(cfg, [], cache)
 
 
 def test_reference_cache_key_changes_with_each_thing_the_references_depend_on(monkeypatch):

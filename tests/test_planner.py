@@ -110,14 +110,13 @@ def test_plan_takes_the_best_candidate_at_its_unfolded_position():
     s = np.r_[0.0, np.cumsum(plan.speeds[:-1] / cfg.fps)] % grid.round_trip
     v_prev = np.r_[cfg.v_min, plan.speeds[:-1]]
     step = cfg.a_max / cfg.fps
+    e = E[np.arange(cfg.horizon), planner.footprint_column(plan.positions, cfg, E.shape[1])]
 
     def q(t, v):
-        e = E[t, planner.footprint_column(plan.positions[t], cfg, E.shape[1])]
-        return reward(e, v, cfg.e_d, cfg.fps, cfg.w_fov) + planner.interpolate(
+        return reward(e[t], v, cfg.e_d, cfg.fps, cfg.w_fov) + planner.interpolate(
             V[t + 1], s[t] + v / cfg.fps, v, grid)
     for t in range(cfg.horizon):
-        e = E[t, planner.footprint_column(plan.positions[t], cfg, E.shape[1])]
-        v_star = np.clip(cfg.e_d * cfg.fps * cfg.w_fov / e, cfg.v_min, cfg.v_max)
+        v_star = np.clip(cfg.e_d * cfg.fps * cfg.w_fov / e[t], cfg.v_min, cfg.v_max)
         cand = np.append(grid.speeds[np.abs(grid.speeds - v_prev[t]) <= step * (1 + 1e-9)],
                          np.clip(v_star, v_prev[t] - step, v_prev[t] + step))
         assert q(t, plan.speeds[t]) >= q(t, cand).max() - 1e-6, t
@@ -169,6 +168,11 @@ def test_grid_respects_the_limit_and_validates():
         planner.Grid.make(CFG, planner.DS, 0)
 
 
+def _n_windows(cfg):
+    """Footprint positions along the aisle, one pixel column apart (E's second axis)."""
+    return int(round((cfg.aisle_length - cfg.w_fov) * cfg.px_per_m)) + 1
+
+
 def _scalar_backup(e_of_cell, V_next, cfg, grid):
     """One backup of the planner's equation, state by state in plain Python: the levels in
     reach and the frame's v* (if in reach) as candidates, V_next linear in s and in v."""
@@ -203,7 +207,7 @@ def test_backward_equals_a_state_by_state_backup():
     on a short aisle and a random field (three steps from V_T = 0)."""
     cfg = CFG.replace(aisle_length=12.0, n_zones=1, horizon=3)
     grid = planner.Grid.make(cfg)
-    n_windows = int(round((cfg.aisle_length - cfg.w_fov) * cfg.px_per_m)) + 1
+    n_windows = _n_windows(cfg)
     E = np.random.default_rng(0).uniform(0.2, 3.0, (cfg.horizon, n_windows))
     cols = planner.footprint_column(planner.fold(np.arange(grid.n_cells) * grid.ds, cfg), cfg, n_windows)
     V = planner.backward(E, cfg, grid)
@@ -220,7 +224,7 @@ def test_footprint_column_at_the_ends_is_the_cameras():
     env = gym.make(ENV_ID_V1)
     env.reset(seed=SEED)
     world, camera = env.unwrapped.world, env.unwrapped.camera
-    n = int(round((CFG.aisle_length - CFG.w_fov) * CFG.px_per_m)) + 1
+    n = _n_windows(CFG)
     x_min, x_max = CFG.w_fov / 2, CFG.aisle_length - CFG.w_fov / 2
     for x in (x_min, x_min + 1.0, x_max - 1.0, x_max):
         world.robot.position = (x, world.rail_y)

@@ -56,7 +56,7 @@ def baselines_for(cfg: PatrolConfig, seeds, cache: str | os.PathLike | None = No
 
 BASELINE_MODULES = ("baselines", "camera", "config", "env", "evaluate", "parallel", "reward", "seeds",
                     "world")
-"""The modules whose source determines the baselines (the cache key hashes them)."""
+"""The modules whose code determines the baselines (the cache key hashes them)."""
 
 
 def cache_key(cfg: PatrolConfig, seeds) -> dict:

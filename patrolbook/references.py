@@ -15,7 +15,7 @@ On the same episodes (one seed = one episode, `env.reset(seed=seed)`):
 
 with R a mean undiscounted return over the seeds: 0 at the best constant speed, 1 at the
 hindsight optimum. Returns depend only on the code of the simulation, the config and the
-seed, so they are cached in a JSON file keyed by the source of those modules and the
+seed, so they are cached in a JSON file keyed by the code of those modules and the
 config; every finished seed is written at once (atomically), so an interrupted run keeps it.
 """
 

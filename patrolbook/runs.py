@@ -3,8 +3,9 @@
 `train_cached(cfg)` trains a DDPG run, or loads it if the same run was trained before.
 A run is keyed by everything that determines its weights bit for bit:
 
-- the source of every library module that training runs (`TRAINING_MODULES`; a change
-  there is a new run, a change to Grad-CAM or plotting code is not);
+- the code of every library module that training runs (`TRAINING_MODULES`; a change
+  there is a new run, a change to Grad-CAM or plotting code is not, and neither is an
+  edit of docstrings or comments: `storage.code_text`);
 - the `TrainConfig` and the `PatrolConfig`;
 - torch's version and its CPU code path (the thread count is `cfg.threads`).
 

@@ -7,16 +7,21 @@
 - `check_output_dir` / `check_output_file`: an output path is checked before the work
   that fills it starts, not after;
 - `file_digest`, `remove_stale`: what the run cache needs to verify its entries and to
-  clean the temporary folders a killed process left.
+  clean the temporary folders a killed process left;
+- `source_digest`: what the caches are keyed by, the code of the modules that computed an
+  entry, docstrings and comments aside.
 """
 
 from __future__ import annotations
 
+import ast
 import hashlib
+import io
 import os
 import re
 import shutil
 import tempfile
+import tokenize
 import zipfile
 from pathlib import Path
 
@@ -48,13 +53,55 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
 
 
 def source_digest(modules) -> str:
-    """A 16-hex-digit digest of the source of the named patrolbook modules: a cache keyed
-    by it misses whenever the code that computed its values changes."""
+    """A 16-hex-digit digest of the code of the named patrolbook modules (`code_text`): a
+    cache keyed by it misses whenever the code that computed its values changes, and
+    survives an edit of docstrings, comments or blank lines."""
     package = Path(__file__).resolve().parent
     h = hashlib.sha256()
     for name in modules:
-        h.update(name.encode() + b"\0" + (package / f"{name}.py").read_bytes() + b"\0")
+        code = code_text((package / f"{name}.py").read_text(encoding="utf-8"))
+        h.update(name.encode() + b"\0" + code.encode() + b"\0")
     return h.hexdigest()[:16]
+
+
+def code_text(source: str) -> str:
+    """`source` without its comments, its string statements (docstrings: they compute
+    nothing, as long as no code reads ``__doc__``), its blank lines and its trailing
+    spaces, except on the lines of a multi-line literal, where they are data. Every other
+    character stays. What to cut is found from positions (of tokens and statements), not
+    from how a Python version prints code."""
+    lines = source.splitlines()
+    cut = [[False] * len(line) for line in lines]
+    verbatim = set()  # rows of multi-line literals: their blanks and spaces are data
+
+    def blank(start, end):  # (row, column) pairs, rows from 1, columns in characters
+        for row in range(start[0], end[0] + 1):
+            a = start[1] if row == start[0] else 0
+            b = end[1] if row == end[0] else len(lines[row - 1])
+            cut[row - 1][a:b] = [True] * (b - a)
+
+    def column(row, byte):  # ast counts columns in UTF-8 bytes
+        return len(lines[row - 1].encode()[:byte].decode())
+
+    for t in tokenize.generate_tokens(io.StringIO(source).readline):
+        if t.type == tokenize.COMMENT:
+            blank(t.start, t.end)
+        elif t.start[0] < t.end[0] and t.type not in (tokenize.NEWLINE, tokenize.NL):
+            verbatim.update(range(t.start[0], t.end[0] + 1))
+    for n in ast.walk(ast.parse(source)):
+        if isinstance(n, ast.Expr) and isinstance(n.value, ast.Constant) \
+                and isinstance(n.value.value, str):
+            blank((n.lineno, column(n.lineno, n.col_offset)),
+                  (n.end_lineno, column(n.end_lineno, n.end_col_offset)))
+            verbatim.difference_update(range(n.lineno, n.end_lineno + 1))
+    kept = []
+    for i, (line, gone) in enumerate(zip(lines, cut), start=1):
+        text = "".join(c for c, g in zip(line, gone) if not g)
+        if i in verbatim:
+            kept.append(text)
+        elif text.strip():
+            kept.append(text.rstrip())
+    return "\n".join(kept)
 
 
 def file_digest(path: str | os.PathLike) -> str:
@@ -65,7 +112,7 @@ def file_digest(path: str | os.PathLike) -> str:
 
 def check_torch_file(path: str | os.PathLike) -> None:
     """Raise DamagedFileError unless `path` is a whole torch zip whose members' CRC-32
-    checksums (written by ``torch.save``) all match."""
+    checksums (written by ``torch.save``) all match; FileNotFoundError if it is missing."""
     path = Path(path)
     try:
         with zipfile.ZipFile(path) as z:

@@ -1,14 +1,19 @@
-"""Checked reads and checked output paths (patrolbook.storage), on real damaged files."""
+"""Checked reads and checked output paths (patrolbook.storage), on real damaged files;
+the code text that the caches are keyed by."""
 
 from __future__ import annotations
 
+import io
 import pickle
+import re
+import tokenize
+from pathlib import Path
 
 import pytest
 import torch
 
 from patrolbook.storage import (DamagedFileError, check_output_dir, check_output_file,
-                                check_torch_file)
+                                check_torch_file, code_text, source_digest)
 from patrolbook.config import PatrolConfig
 from patrolbook.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from patrolbook.train import TrainConfig, build_actor_critic
@@ -70,3 +75,74 @@ def test_output_paths(tmp_path):
         check_output_file(tmp_path / "missing" / "b.json", "--cache")
     with pytest.raises(IsADirectoryError, match="--cache"):
         check_output_file(tmp_path, "--cache")
+
+
+# --- the code text the caches are keyed by ----------------------------------------------
+MODULES = sorted(Path(__file__).resolve().parents[1].glob("patrolbook/**/*.py"))
+
+SAMPLE = '''"""Module doc."""
+import os  # why
+
+X = 1
+"""Attribute doc, \u00e9."""
+s = """a
+
+b  """
+y = "\u00e9"; "doc after a non-ASCII character"
+def f(x):
+    """Doc.
+
+    more"""
+
+    return x  # a # comment   
+t = "# not a comment"
+print("""kept
+""")
+'''
+
+
+def test_code_text_drops_docstrings_comments_and_blank_lines_only():
+    assert code_text(SAMPLE) == '''import os
+X = 1
+s = """a
+
+b  """
+y = "\u00e9";
+def f(x):
+    return x
+t = "# not a comment"
+print("""kept
+""")'''
+
+
+def _tokens(source, drop_string_statements):
+    """The source's tokens, by lexing alone: without comments and line breaks, and
+    optionally without the logical lines made of string literals only."""
+    toks, line = [], []
+    for t in tokenize.generate_tokens(io.StringIO(source).readline):
+        if t.type in (tokenize.COMMENT, tokenize.NL, tokenize.INDENT, tokenize.DEDENT):
+            continue
+        if t.type in (tokenize.NEWLINE, tokenize.ENDMARKER):
+            if not (drop_string_statements and line and all(k == tokenize.STRING for k, _ in line)):
+                toks += line
+            line = []
+        else:
+            line.append((t.type, t.string))
+    return toks
+
+
+@pytest.mark.parametrize("path", MODULES, ids=lambda p: p.name)
+def test_code_text_keeps_every_token_of_the_code(path):
+    source = path.read_text(encoding="utf-8")
+    assert _tokens(code_text(source), False) == _tokens(source, True)
+
+
+def test_only_code_edits_move_the_digest():
+    source = (MODULES[0].parent / "config.py").read_text(encoding="utf-8")
+    docs = re.sub(r'""".*?"""', '"""Reworded."""', source, flags=re.S)
+    docs = re.sub(r"#[^\n'\"]*$", "# reworded", docs, flags=re.M)
+    assert docs != source and code_text(docs) == code_text(source)
+    assert code_text(source.replace("polyak: float = 0.99", "polyak: float = 0.98")) != \
+        code_text(source)
+    assert code_text(source.replace("\n    def ", "\n\n    def ")) == code_text(source)
+    assert source_digest(["reward"]) != source_digest(["config"]) != source_digest(["config", "reward"])

@@ -56,10 +56,11 @@ def _train_config(args):
 
 def _cmd_train(args) -> int:
     from patrolbook.config import PatrolConfig
-    from patrolbook.train import holds_run, train
+    from patrolbook.train import check_run_length, holds_run, train
 
     try:
         cfg = _train_config(args)
+        check_run_length(cfg, PatrolConfig())
     except ValueError as e:  # FieldTypeError included
         raise SystemExit(f"patrolbook train: error: {e}") from None
     replacing = holds_run(args.out) if os.path.isdir(args.out) else False

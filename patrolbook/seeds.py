@@ -1,7 +1,8 @@
 """Every seed range of the project, in one place. The ranges are disjoint, so no patrol
 that scores an agent was ever trained, tuned or validated on:
 
-- training: run seed s (0..MAX_TRAIN_SEED) plays episodes s*1000, s*1000 + 1, ...;
+- training: run seed s (0..MAX_TRAIN_SEED) plays episodes s*1000, s*1000 + 1, ..., at
+  most EPISODES_PER_TRAIN_SEED of them (`train_seed` refuses more);
 - tuning (the best constant speed, the causal reference's cap): TUNING_SEEDS;
 - validation during training: VAL_SEED0, VAL_SEED0 + 1, ...;
 - evaluation: EVAL_SEED0, EVAL_SEED0 + 1, ...
@@ -18,7 +19,10 @@ EVAL_SEED0 = 100_000
 
 
 def train_seed(seed: int, episode: int) -> int:
-    """The env seed of training episode `episode` of run seed `seed`."""
+    """The env seed of training episode `episode` (0, 1, ...) of run seed `seed`."""
+    if not 0 <= episode < EPISODES_PER_TRAIN_SEED:
+        raise ValueError(f"a training run plays at most {EPISODES_PER_TRAIN_SEED} episodes "
+                         f"(more would reuse the next run seed's patrols); episode {episode}")
     return seed * EPISODES_PER_TRAIN_SEED + episode
 
 

@@ -35,7 +35,7 @@ from patrolbook.config import PatrolConfig, TrainConfig
 from patrolbook.ddpg import (GaussianNoise, NStepReturns, OUNoise, ReplayBuffer, actor_loss,
                              critic_loss, explore, make_target, soft_update)
 from patrolbook.nets import Actor, ActorCritic, as_batch, build_actor_critic
-from patrolbook.seeds import train_seed, validation_seeds
+from patrolbook.seeds import EPISODES_PER_TRAIN_SEED, train_seed, validation_seeds
 from patrolbook.storage import atomic_write_text, check_output_dir, remove_stale
 
 __all__ = ["TrainConfig", "TrainResult", "train", "update", "make_optimizers", "holds_run",
@@ -99,22 +99,25 @@ def train(cfg: TrainConfig = TrainConfig(), env_cfg: PatrolConfig | None = None,
     set for the run and restored afterwards, so the caller's settings survive it.
 
     `out_dir` is checked before any work (an OSError if it cannot be a writable folder).
-    If it holds no run, the run is written there as it goes: checkpoints with their step,
-    so an interrupted run keeps its last one, marked unfinished (step < total_steps). If
-    it holds a run: FileExistsError, unless `overwrite`; then the new run is staged in a
-    folder inside it and swapped in only when complete, so the old run is never replaced
-    by a partial one. Other files in `out_dir` are never touched.
+    If it holds no run, the run is written there as it goes: a checkpoint with its step at
+    each validation, so an interrupted run keeps its last one, marked unfinished (step <
+    total_steps). If it holds a run: FileExistsError, unless `overwrite`; then the new run
+    is staged in a folder inside it and swapped in only when complete, so the old run is
+    never replaced by a partial one. Other files in `out_dir` are never touched, except the
+    staging folders of killed runs, which are removed.
     """
+    env_cfg = env_cfg or PatrolConfig()
+    check_run_length(cfg, env_cfg)
     write_dir = _write_dir(Path(out_dir), overwrite) if out_dir is not None else None
     staged = write_dir is not None and write_dir != Path(out_dir)
     threads, deterministic = torch.get_num_threads(), torch.are_deterministic_algorithms_enabled()
-    # The first call imports torch._inductor (about a second). Made here, before the bar
+    # The first call imports torch._inductor, which takes a while. Made here, before the bar
     # shows, so a Ctrl-C in the run never interrupts that import and breaks the restore below.
     torch.use_deterministic_algorithms(deterministic)
     bar = _progress(cfg.total_steps, progress)
     t_start = time.perf_counter()
     try:
-        res = _train(cfg, env_cfg or PatrolConfig(), write_dir, bar)
+        res = _train(cfg, env_cfg, write_dir, bar)
         res.timing["total"] = time.perf_counter() - t_start
         if staged:
             for name in RUN_FILES:
@@ -128,6 +131,15 @@ def train(cfg: TrainConfig = TrainConfig(), env_cfg: PatrolConfig | None = None,
         torch.use_deterministic_algorithms(deterministic)
         if staged:
             shutil.rmtree(write_dir, ignore_errors=True)
+
+
+def check_run_length(cfg: TrainConfig, env_cfg: PatrolConfig) -> None:
+    """ValueError if the run would play more patrols than its seed owns (`seeds`)."""
+    # episodes are truncated, never terminated, and the loop resets once more after the last
+    if cfg.total_steps // env_cfg.horizon + 1 > EPISODES_PER_TRAIN_SEED:
+        raise ValueError(f"TrainConfig.total_steps = {cfg.total_steps} needs more than the "
+                         f"{EPISODES_PER_TRAIN_SEED} patrols a run seed owns (episodes of "
+                         f"{env_cfg.horizon} steps)")
 
 
 def _write_dir(out: Path, overwrite: bool) -> Path:
@@ -301,5 +313,3 @@ def _curve_csv(curve: list[dict]) -> str:
         w.writerow({k: (repr(float(v)) if isinstance(v, float) else v) for k, v in row.items()})
     return s.getvalue()
 
-
-# ---------------------------------------------------------------------------- checkpoints

@@ -125,6 +125,18 @@ def test_eval_seed_rules_and_normalized_score():
         normalized_score(-1.0, 0.0, -2.0)
 
 
+def test_a_run_keeps_to_the_patrols_of_its_seed(tmp_path):
+    from patrolbook.seeds import TUNING_SEEDS, train_seed
+    env_cfg = PatrolConfig(horizon=20)
+    with pytest.raises(ValueError, match="20000 needs more than the 1000 patrols"):
+        train(TrainConfig(seed=89, **{**TINY, "total_steps": 20_000}), env_cfg,
+              out_dir=tmp_path / "run", progress=False)
+    assert not (tmp_path / "run").exists()                      # refused before any work
+    assert train_seed(89, 999) < TUNING_SEEDS[0]
+    with pytest.raises(ValueError, match="at most 1000 episodes"):
+        train_seed(89, 1000)
+
+
 def test_cli_usage_errors_exit_nonzero_without_traceback(capsys):
     from patrolbook.__main__ import main
     for argv in ([], ["train"], ["train", "--seed", "x", "--out", "d"],

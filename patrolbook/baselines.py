@@ -1,14 +1,14 @@
 """Policies that need no learning, and one rollout function that every policy goes through.
 
-- the **oracle** drives at the per-frame optimum `v*` (it reads the simulator's ground truth,
-  the frame's entropy; no learned agent is ever given this);
+- the **oracle** drives at the per-frame optimum `v*` (it reads `info["oracle_speed"]`, which
+  the env computes from the current frame's entropy; a trained agent never reads `info`);
 - a **constant** speed, and the best constant speed found by a grid search on tuning seeds;
 - **random** actions;
 - on the physical patrol (v1), the **greedy** policy under the acceleration limit (the
   causal reference and the hindsight optimum are in `references` and `planner`).
 
-They bracket what the trained agent achieves: the normalized score puts the best constant
-speed at 0 and the oracle at 1.
+The normalized score puts the best constant speed at 0, and at 1 the oracle on the
+memoryless patrol (v0) or the hindsight optimum (`planner`) on the physical patrol (v1).
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ class Rollout:
 
 
 def oracle_policy(cfg: PatrolConfig) -> Policy:
-    """Drive at the oracle speed of the current frame (from `info`: ground truth)."""
+    """Drive at the oracle speed of the current frame (`info["oracle_speed"]`)."""
     return lambda obs, info: np.array([speed_to_action(info["oracle_speed"], cfg)], np.float32)
 
 
@@ -131,7 +131,7 @@ def best_constant_speed(cfg: PatrolConfig | None = None, seeds=TUNING_SEEDS,
                         workers: int = 2) -> tuple[float, np.ndarray, np.ndarray]:
     """Grid search for the constant speed with the best mean return on `seeds`.
 
-    Costs len(grid) * len(seeds) episodes: 36 * 5 = 180 episodes (72,000 steps) at the
+    Costs len(grid) * len(seeds) episodes: 36 * 5 = 180 episodes (126,000 steps) at the
     defaults, run `workers` at a time. Returns (best speed, grid, mean return at each speed).
     """
     cfg = cfg or PatrolConfig()
@@ -144,8 +144,8 @@ def speed_search(cfg: PatrolConfig, env_id: str, policy_of: Callable[[float, Pat
     `seeds` in `env_id`: (best v, grid, mean return at each v).
 
     The episodes run `workers` at a time (`parallel.pool_map`), each seeded, so the numbers
-    are those of one episode after another; `policy_of` must therefore be a module-level
-    function, such as `constant_policy`.
+    are those of one episode after another. The tasks are sent to spawned processes, so
+    `policy_of` must be picklable: a module-level function, such as `constant_policy`.
     """
     check_tuning_seeds(seeds)
     seeds = [int(s) for s in seeds]
@@ -162,8 +162,9 @@ def _episode_return(cfg: PatrolConfig, env_id: str, policy_of, v: float, seed: i
 
 # --- references on the physical patrol (PatrolAisle-v1) ---------------------------------
 def greedy_policy(cfg: PatrolConfig) -> Policy:
-    """Under the acceleration limit, chase the current frame's oracle speed (ground truth,
-    from `info`): v_cmd = clip(v*, v - a_max/fps, v + a_max/fps), v the actual speed."""
+    """Under the acceleration limit, chase the current frame's oracle speed v*
+    (`info["oracle_speed"]`): v_cmd = clip(v*, v - a_max/fps, v + a_max/fps), v the
+    actual speed."""
     step = cfg.a_max / cfg.fps
 
     def act(obs, info):

@@ -4,7 +4,7 @@ The camera sees a square footprint of `w_fov` x `w_fov` metres centred under the
 and renders it to a `frame_size` x `frame_size` RGB uint8 frame. The static floor is drawn
 once per config into a background strip; a frame is a slice of that strip plus the few
 people in view. The footprint's left edge snaps to the strip's pixel grid (1/px_per_m m,
-6 cm at the defaults); people are drawn at sub-pixel positions.
+6.25 cm at the defaults); people are drawn at sub-pixel positions.
 
 Image axes: row <-> y (across the aisle), column <-> x (along the rail).
 
@@ -61,7 +61,8 @@ class Camera:
         return c0, c0 / self.s
 
     def in_view(self, world: World, positions: np.ndarray | None = None) -> np.ndarray:
-        """Indices of the people any part of whom is inside the footprint."""
+        """Indices of the people whose bounding square (centre +- person_radius) overlaps
+        the footprint: everyone drawn in the frame, and a few beyond its corners."""
         p = world.people_positions() if positions is None else positions
         x0, y0 = self.origin(world)[1], self.y0
         r, w = self.cfg.person_radius, self.cfg.w_fov

@@ -23,7 +23,8 @@ CHECKPOINT_VERSION = 1
 
 
 class CheckpointError(ValueError):
-    """The file is not a patrolbook checkpoint, or its configs do not match."""
+    """The file is missing, damaged or not a patrolbook checkpoint, or its contents do not
+    fit (non-finite weights, weights of other nets, configs that differ)."""
 
 
 def save_checkpoint(path, ac: ActorCritic, cfg: TrainConfig, env_cfg: PatrolConfig,
@@ -50,10 +51,12 @@ def load_checkpoint(path, expect_train_config: TrainConfig | None = None,
 
     ``which``: "deploy" (the weights ``TrainConfig.deploy`` names), "online" or "target".
 
-    Raises CheckpointError if the file is truncated or corrupted, is not a patrolbook
-    checkpoint, holds a NaN or infinite weight (the tensor is named), or if an expected
-    config is given and differs (the differing fields are named). A checkpoint whose
-    ``step`` is below ``TrainConfig.total_steps`` is from an unfinished run.
+    Raises CheckpointError if the file is missing, truncated or corrupted, is not a
+    patrolbook checkpoint of this version, holds a NaN or infinite weight (the tensor is
+    named) or weights that do not fit the nets its config builds, or if an expected config
+    is given and differs (the differing fields are named); ValueError for another
+    `which`. A checkpoint whose ``step`` is below ``TrainConfig.total_steps`` is from an
+    unfinished run.
     """
     path = Path(path)
     if path.is_dir():

@@ -62,7 +62,8 @@ class PatrolConfig(FrozenConfig):
     fps: float = 10.0
     """Camera frame rate, frames/s. One environment step is one frame, 1/fps seconds."""
     antialias: bool = True
-    """Draw people with anti-aliased edges (cv2.LINE_AA). Changes E_f by ~0.5 bit: keep fixed."""
+    """Draw people with anti-aliased edges (cv2.LINE_AA). The edges add grey levels and so
+    change E_f: a change of it is a different camera."""
 
     # --- the robot ----------------------------------------------------------------
     v_min: float = 0.25
@@ -81,7 +82,7 @@ class PatrolConfig(FrozenConfig):
     # --- episodes -----------------------------------------------------------------
     horizon: int = 700
     """Steps per episode (frames). Episodes are truncated here, never terminated. 70 s at
-    10 fps: long enough for the oracle to patrol the whole aisle once (it needs 460-650)."""
+    10 fps; one pass along the rail (36 m at the defaults) takes 180 steps at v_max."""
     physics_substeps: int = 2
     """Fixed physics steps per frame; the physics step is 1 / (fps * physics_substeps) s.
     At the defaults (0.05 s) a walker moves 3 cm per step, far less than its 22 cm radius."""

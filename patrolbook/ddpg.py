@@ -59,7 +59,8 @@ class ReplayBuffer:
     ``next_obs`` are then dicts of arrays.
 
     Memory: ``2 * capacity * prod(obs_shape)`` bytes for ``obs`` and ``next_obs``
-    (plus 9 bytes per transition for action, reward, terminated with ``act_dim=1``).
+    (plus 12 bytes per transition for action, reward and terminated, float32 each, with
+    ``act_dim=1``; PatrolAisle-v1's speed adds 4 bytes to each of ``obs`` and ``next_obs``).
     With the default ``capacity=20_000`` and 64x64x3 frames that is
     ``2 * 20_000 * 12_288 B = 491.5 MB`` (469 MiB); float32 storage would be 4x that.
     ``np.zeros`` commits pages lazily, so a short run touches only what it fills.

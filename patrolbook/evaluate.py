@@ -4,7 +4,7 @@
 
 with R the mean undiscounted episode return over evaluation seeds (>= 100,000, never
 seen in training or tuning), R_oracle the per-frame optimum of ``baselines.oracle_policy``
-(ground truth: 1) and R_const the best constant speed chosen on the tuning seeds
+(1) and R_const the best constant speed chosen on the tuning seeds
 (``baselines.TUNING_SEEDS``, below 100,000: 0). The baselines depend only on the
 environment config and the seeds, so :func:`baselines_for` caches them in a JSON file
 (the constant-speed grid search alone is 180 episodes).

@@ -132,8 +132,9 @@ class RailEncoder(Encoder):
 
 
 def as_batch(obs):
-    """One observation as a batch of one for the nets: an image array -> (1,H,W,3) tensor,
-    a dict of arrays (PatrolAisle-v1) -> a dict of (1, ...) tensors."""
+    """One observation as the nets' input: an image array -> an (H,W,3) tensor (the nets
+    read a single image as a batch of one), a dict of arrays (PatrolAisle-v1) -> a dict of
+    (1, ...) tensors."""
     if isinstance(obs, dict):
         return {k: torch.from_numpy(np.ascontiguousarray(v)).unsqueeze(0) for k, v in obs.items()}
     return torch.from_numpy(np.ascontiguousarray(obs))
@@ -233,7 +234,7 @@ def build_actor_critic(cfg) -> ActorCritic:
 
     shared = kind(c1=cfg.c1, c2=cfg.c2) if cfg.shared_encoder else None
 
-    def encoder():  # built in the same order as before: the weights' seeds depend on it
+    def encoder():  # the actor's first: under a fixed seed the weights depend on the order
         return shared if shared is not None else kind(c1=cfg.c1, c2=cfg.c2)
     return ActorCritic(Actor(encoder(), hidden=cfg.hidden,
                              last_layer_init=cfg.last_layer_init, layer_norm=ln),

@@ -13,11 +13,12 @@ from concurrent.futures import ProcessPoolExecutor
 
 
 def pool_map(fn: Callable, args: Iterable[tuple], workers: int = 2) -> Iterator:
-    """``fn(*a)`` for each tuple ``a`` of `args`, yielded in order as each is done.
+    """``fn(*a)`` for each tuple ``a`` of `args`, yielded in the order of `args`.
 
-    With more than one task and `workers` > 1 the tasks run in `workers` spawned processes
-    (a forked torch can hang in its thread pool), so `fn` must be importable: a function of
-    a module, not a lambda; call it from a notebook or a script file. Otherwise they run here.
+    With more than one task and `workers` > 1 the tasks run in up to `workers` spawned
+    processes (a forked torch can hang in its thread pool), so `fn` must be importable: a
+    function of a module, not a lambda; call it from a notebook or a script file.
+    Otherwise they run here.
     """
     args = [tuple(a) for a in args]
     if workers < 2 or len(args) < 2:

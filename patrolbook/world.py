@@ -4,10 +4,10 @@ Coordinates are SI and top-down: `x` runs along the aisle (and the rail) from 0 
 `aisle_length`, `y` across it from 0 to `aisle_width`; the shelving rows lie beyond
 `y = 0` and `y = aisle_width`. The rail runs along the centre line `y = aisle_width / 2`.
 
-numpy + pymunk only. People are dynamic bodies steered by a force toward a target that
-they re-draw inside their crowd zone whenever they reach it; the steering is computed for
-all of them at once with numpy and written back with `pymunk.batch`, so the Python cost of
-a physics step does not grow with a loop over bodies.
+numpy + pymunk only. People are dynamic bodies steered by a force toward a target inside
+their crowd zone; one who reaches it stands for a while (`dwell_time`), then draws the
+next. The steering is computed for all of them at once with numpy and written back with
+`pymunk.batch`, so the Python cost of a physics step does not grow with a loop over bodies.
 """
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ class CrowdZone:
 
 
 class World:
-    """One episode's aisle. Build a new one for each episode (it is cheap: ~1 ms)."""
+    """One episode's aisle. Build a new one for each episode."""
 
     def __init__(self, cfg: PatrolConfig, rng: np.random.Generator):
         self.cfg = cfg
@@ -241,7 +241,8 @@ def draw_zones(cfg: PatrolConfig, rng: np.random.Generator) -> list[CrowdZone]:
 
 
 def _place_without_overlap(lo, hi, cfg: PatrolConfig, rng: np.random.Generator) -> np.ndarray:
-    """Initial positions inside each person's x-range, not overlapping anyone placed before."""
+    """Initial positions inside each person's x-range, each drawn until it overlaps nobody
+    placed before; after 200 draws the last stands and the physics pushes them apart."""
     r, W = cfg.person_radius, cfg.aisle_width
     placed = np.empty((0, 2))
     for a, b in zip(lo, hi):

@@ -70,7 +70,7 @@ def code_text(source: str) -> str:
     spaces, except on the lines of a multi-line literal, where they are data. Every other
     character stays. What to cut is found from positions (of tokens and statements), not
     from how a Python version prints code."""
-    lines = source.splitlines()
+    lines = source.split("\n")  # the rows of ast and tokenize (splitlines also splits at \f)
     cut = [[False] * len(line) for line in lines]
     verbatim = set()  # rows of multi-line literals: their blanks and spaces are data
 

@@ -115,6 +115,12 @@ print("""kept
 """)'''
 
 
+def test_code_text_counts_rows_as_python_does():
+    # a form feed is whitespace to Python and a line break to str.splitlines
+    source = 'x = 1\n\x0cy = 2  # c\nz = 3\n"""doc"""\nw = "\u2028"  # in a literal\n'
+    assert code_text(source) == 'x = 1\n\x0cy = 2\nz = 3\nw = "\u2028"'
+
+
 def _tokens(source, drop_string_statements):
     """The source's tokens, by lexing alone: without comments and line breaks, and
     optionally without the logical lines made of string literals only."""

@@ -66,13 +66,14 @@ def source_digest(modules) -> str:
 
 def code_text(source: str) -> str:
     """`source` without its comments, its string statements (docstrings: they compute
-    nothing, as long as no code reads ``__doc__``), its blank lines and its trailing
-    spaces, except on the lines of a multi-line literal, where they are data. Every other
-    character stays. What to cut is found from positions (of tokens and statements), not
-    from how a Python version prints code."""
+    nothing, as long as no code reads ``__doc__``), its blank lines and the trailing spaces
+    of its rows. Kept as they are: the rows of multi-line literals (their blanks and spaces
+    are data) and a row after a backslash continuation (even blank, it ends the statement).
+    What to cut is found from positions of tokens and statements, not from how a Python
+    version prints code."""
+    source = source.removeprefix("\ufeff")
     lines = source.split("\n")  # the rows of ast and tokenize (splitlines also splits at \f)
     cut = [[False] * len(line) for line in lines]
-    verbatim = set()  # rows of multi-line literals: their blanks and spaces are data
 
     def blank(start, end):  # (row, column) pairs, rows from 1, columns in characters
         for row in range(start[0], end[0] + 1):
@@ -83,24 +84,29 @@ def code_text(source: str) -> str:
     def column(row, byte):  # ast counts columns in UTF-8 bytes
         return len(lines[row - 1].encode()[:byte].decode())
 
-    for t in tokenize.generate_tokens(io.StringIO(source).readline):
-        if t.type == tokenize.COMMENT:
-            blank(t.start, t.end)
-        elif t.start[0] < t.end[0] and t.type not in (tokenize.NEWLINE, tokenize.NL):
-            verbatim.update(range(t.start[0], t.end[0] + 1))
+    docs = set()
     for n in ast.walk(ast.parse(source)):
         if isinstance(n, ast.Expr) and isinstance(n.value, ast.Constant) \
                 and isinstance(n.value.value, str):
-            blank((n.lineno, column(n.lineno, n.col_offset)),
-                  (n.end_lineno, column(n.end_lineno, n.end_col_offset)))
-            verbatim.difference_update(range(n.lineno, n.end_lineno + 1))
-    kept = []
+            start = (n.lineno, column(n.lineno, n.col_offset))
+            blank(start, (n.end_lineno, column(n.end_lineno, n.end_col_offset)))
+            docs.add(start)
+    verbatim = set()  # rows of multi-line literals
+    for t in tokenize.generate_tokens(io.StringIO(source).readline):
+        if t.type == tokenize.COMMENT:
+            blank(t.start, t.end)
+        elif t.start[0] < t.end[0] and t.type not in (tokenize.NEWLINE, tokenize.NL) \
+                and t.start not in docs:
+            verbatim.update(range(t.start[0], t.end[0] + 1))
+    kept, joined = [], False
     for i, (line, gone) in enumerate(zip(lines, cut), start=1):
         text = "".join(c for c, g in zip(line, gone) if not g)
-        if i in verbatim:
+        if i in verbatim or joined:
             kept.append(text)
         elif text.strip():
             kept.append(text.rstrip())
+        # a backslash continuation (in a literal's rows, verbatim anyway, it is an escape)
+        joined = text.endswith("\\")
     return "\n".join(kept)
 
 

@@ -85,7 +85,7 @@ import os  # why
 
 X = 1
 """Attribute doc, \u00e9."""
-s = """a
+s = """a   
 
 b  """
 y = "\u00e9"; "doc after a non-ASCII character"
@@ -104,7 +104,7 @@ print("""kept
 def test_code_text_drops_docstrings_comments_and_blank_lines_only():
     assert code_text(SAMPLE) == '''import os
 X = 1
-s = """a
+s = """a   
 
 b  """
 y = "\u00e9";
@@ -121,8 +121,24 @@ def test_code_text_counts_rows_as_python_does():
     assert code_text(source) == 'x = 1\n\x0cy = 2\nz = 3\nw = "\u2028"'
 
 
+@pytest.mark.parametrize("a, b", [
+    # a comment or blank row after a backslash ends the statement: t = a, then -b alone
+    ("t = a \\\n# the penalty\n- b\n", "t = a \\\n- b\n"),
+    ("t = a \\\n\n- b\n", "t = a \\\n- b\n"),
+    # spaces inside a literal whose row also holds a string statement
+    ('"d"; x = """a   \nb"""\n', '"d"; x = """a\nb"""\n'),
+])
+def test_code_text_tells_apart_programs_that_differ(a, b):
+    assert code_text(a) != code_text(b)
+
+
+def test_code_text_reads_a_byte_order_mark_as_python_does():
+    assert code_text("\ufeffx = 1  # c\n") == "x = 1"
+
+
 def _tokens(source, drop_string_statements):
-    """The source's tokens, by lexing alone: without comments and line breaks, and
+    """The source's tokens, by lexing alone, statement ends included: without comments,
+    blank rows and indentation (a suite that was only a docstring has none left), and
     optionally without the logical lines made of string literals only."""
     toks, line = [], []
     for t in tokenize.generate_tokens(io.StringIO(source).readline):
@@ -130,7 +146,7 @@ def _tokens(source, drop_string_statements):
             continue
         if t.type in (tokenize.NEWLINE, tokenize.ENDMARKER):
             if not (drop_string_statements and line and all(k == tokenize.STRING for k, _ in line)):
-                toks += line
+                toks += line + [(tokenize.NEWLINE, "")] * bool(line)
             line = []
         else:
             line.append((t.type, t.string))
@@ -151,4 +167,5 @@ def test_only_code_edits_move_the_digest():
     assert code_text(source.replace("polyak: float = 0.99", "polyak: float = 0.98")) != \
         code_text(source)
     assert code_text(source.replace("\n    def ", "\n\n    def ")) == code_text(source)
-    assert source_digest(["reward"]) != source_digest(["config"]) != source_digest(["config", "reward"])
+    digests = [source_digest(m) for m in (["reward"], ["config"], ["config", "reward"])]
+    assert len(set(digests)) == 3

@@ -135,8 +135,8 @@ def train(cfg: TrainConfig = TrainConfig(), env_cfg: PatrolConfig | None = None,
 
 def check_run_length(cfg: TrainConfig, env_cfg: PatrolConfig) -> None:
     """ValueError if the run would play more patrols than its seed owns (`seeds`)."""
-    # episodes are truncated, never terminated, and the loop resets once more after the last
-    if cfg.total_steps // env_cfg.horizon + 1 > EPISODES_PER_TRAIN_SEED:
+    episodes = -(-cfg.total_steps // env_cfg.horizon)  # truncated at the horizon, never terminated
+    if episodes > EPISODES_PER_TRAIN_SEED:
         raise ValueError(f"TrainConfig.total_steps = {cfg.total_steps} needs more than the "
                          f"{EPISODES_PER_TRAIN_SEED} patrols a run seed owns (episodes of "
                          f"{env_cfg.horizon} steps)")
@@ -200,7 +200,8 @@ def _train(cfg: TrainConfig, env_cfg: PatrolConfig, out_dir, bar) -> TrainResult
             episode += 1
             ep_ret = 0.0
             noise.reset()
-            obs, info = env.reset(seed=train_seed(cfg.seed, episode))
+            if t + 1 < cfg.total_steps:  # no patrol is opened that would not be played
+                obs, info = env.reset(seed=train_seed(cfg.seed, episode))
 
         # 4. learn: update_every steps, updates_per_round gradient updates
         if t >= cfg.learning_starts and (t + 1) % cfg.update_every == 0:

@@ -237,7 +237,7 @@ def test_an_option_given_twice_is_refused(tmp_path):
     (["--set", "gamma=true"], "TrainConfig.gamma must be a real number"),
     (["--set", "hidden=8.0"], "TrainConfig.hidden must be an integer"),
     (["--set", "layer_norm=1"], "TrainConfig.layer_norm must be True or False"),
-    (["--total-steps", "700000"], "needs more than the 1000 patrols a run seed owns"),
+    (["--total-steps", "700001"], "needs more than the 1000 patrols a run seed owns"),
 ])
 def test_bad_train_options_name_the_field(tmp_path, argv, words):
     from patrolbook.__main__ import main

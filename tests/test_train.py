@@ -9,7 +9,7 @@ import torch
 from patrolbook.config import PatrolConfig
 from patrolbook.evaluate import check_eval_seeds, eval_seeds, normalized_score
 from patrolbook.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from patrolbook.train import TrainConfig, build_actor_critic, train
+from patrolbook.train import TrainConfig, build_actor_critic, check_run_length, train
 
 TINY = dict(total_steps=300, learning_starts=64, batch_size=16, c1=8, c2=8, hidden=16,
             val_every=0, val_episodes=0, buffer_capacity=1000)
@@ -128,10 +128,11 @@ def test_eval_seed_rules_and_normalized_score():
 def test_a_run_keeps_to_the_patrols_of_its_seed(tmp_path):
     from patrolbook.seeds import TUNING_SEEDS, train_seed
     env_cfg = PatrolConfig(horizon=20)
-    with pytest.raises(ValueError, match="20000 needs more than the 1000 patrols"):
-        train(TrainConfig(seed=89, **{**TINY, "total_steps": 20_000}), env_cfg,
+    with pytest.raises(ValueError, match="20001 needs more than the 1000 patrols"):
+        train(TrainConfig(seed=89, **{**TINY, "total_steps": 20_001}), env_cfg,
               out_dir=tmp_path / "run", progress=False)
     assert not (tmp_path / "run").exists()                      # refused before any work
+    check_run_length(TrainConfig(seed=89, **{**TINY, "total_steps": 20_000}), env_cfg)  # 1000: all
     assert train_seed(89, 999) < TUNING_SEEDS[0]
     with pytest.raises(ValueError, match="at most 1000 episodes"):
         train_seed(89, 1000)

@@ -147,8 +147,9 @@ def _record_run(monkeypatch, cfg: TrainConfig, progress: bool = False, out_dir=N
 
 def check_training_episodes_use_seed_times_1000_plus_k(run):
     train_env = run.envs[0]
-    n_episodes = CFG.total_steps // ENV.horizon          # 4 whole episodes, then one reset more
-    assert train_env.seeds == [CFG.seed * 1000 + k for k in range(n_episodes + 1)]
+    n_episodes = CFG.total_steps // ENV.horizon          # 4 whole episodes, no reset after the last
+    assert CFG.total_steps % ENV.horizon == 0
+    assert train_env.seeds == [CFG.seed * 1000 + k for k in range(n_episodes)]
     assert max(train_env.seeds) < 90_000                 # below tuning, validation, evaluation
     assert len(train_env.actions) == CFG.total_steps
 

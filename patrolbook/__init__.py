@@ -1,7 +1,7 @@
 """patrolbook: the library behind the book.
 
 Importing it registers the two patrols with gymnasium, by name only: the modules load on
-first use, so ``import patrolbook.reward`` needs numpy and OpenCV, not torch or pymunk.
+first use, so ``import patrolbook.reward`` needs gymnasium, numpy and OpenCV, not torch or pymunk.
 """
 
 import importlib

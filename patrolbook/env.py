@@ -140,7 +140,8 @@ class PatrolAisleEnv(gym.Env):
         return self.world.kind.copy()
 
     def people_in_view(self) -> np.ndarray:
-        """Indices of the people (partly) inside the current frame."""
+        """Indices of the people whose bounding square overlaps the current frame
+        (`Camera.in_view`): everyone drawn in it, and a few beyond its corners."""
         return self.camera.in_view(self.world)
 
     def people_mask(self) -> np.ndarray:

@@ -7,7 +7,7 @@ seen in training or tuning), R_oracle the per-frame optimum of ``baselines.oracl
 (1) and R_const the best constant speed chosen on the tuning seeds
 (``baselines.TUNING_SEEDS``, below 100,000: 0). The baselines depend only on the
 environment config and the seeds, so :func:`baselines_for` caches them in a JSON file
-(the constant-speed grid search alone is 180 episodes).
+(the constant-speed grid search alone is 180 episodes at the defaults).
 """
 
 from __future__ import annotations
@@ -41,9 +41,9 @@ def normalized_score(r_agent: float, r_const: float, r_oracle: float) -> float:
 def baselines_for(cfg: PatrolConfig, seeds, cache: str | os.PathLike | None = None) -> dict:
     """Mean returns of oracle, best constant speed and random on ``seeds`` (cached).
 
-    The cache is a JSON list of entries keyed by the env config and the seeds; it is
-    rewritten atomically. A cache that is not such a list is reported on stderr and
-    rebuilt. Returns dict(oracle, const, const_speed, random).
+    The cache is a JSON list of entries keyed by the code (`BASELINE_MODULES`), the env
+    config and the seeds; it is rewritten atomically. A cache that is not such a list is
+    reported on stderr and rebuilt. Returns dict(oracle, const, const_speed, random).
     """
     seeds = check_eval_seeds(seeds)
     value = read_baselines(cache, cfg, seeds) if cache is not None else None

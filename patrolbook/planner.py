@@ -302,7 +302,8 @@ class Plan:
     """A speed schedule for one episode of PatrolAisle-v1 and what it earns there."""
     seed: int
     commands: np.ndarray
-    """v_cmd_t, m/s, for t = 0..T-1: the speed commanded at step t (a grid level)."""
+    """v_cmd_t, m/s, for t = 0..T-1: the speed commanded at step t (a grid level or the
+    frame's oracle speed)."""
     speeds: np.ndarray
     """v'_t, m/s: the speed of step t (within a_max/fps of v'_{t-1}; v'_{-1} = v_min)."""
     rewards: np.ndarray
@@ -369,8 +370,8 @@ def _drive(x: float, direction: float, distance: float, x_min: float, x_max: flo
 
 def optimal_plan(cfg: PatrolConfig, seed: int, ds: float = DS,
                  levels_per_step: int = LEVELS_PER_STEP, E: np.ndarray | None = None) -> Plan:
-    """The hindsight-optimal speed schedule of episode `seed` of PatrolAisle-v1 (on the DP's
-    grid: halving ds and the speed step changes its return by under 1 % at the defaults).
+    """The hindsight-optimal speed schedule of episode `seed` of PatrolAisle-v1, optimal on
+    the DP's grid (`ds`, `levels_per_step`).
 
     Contract: replaying `plan.actions(cfg)` in `gym.make(ENV_ID_V1, config=cfg)` after
     `reset(seed=seed)` visits `plan.positions` at `plan.speeds` and earns `plan.rewards`

@@ -2,7 +2,8 @@
 
 Everything here draws on axes it is given (or on a figure it returns) and computes
 nothing that a chapter reports: the numbers come from ``baselines.Rollout`` and
-``gradcam``. matplotlib is the only dependency beyond numpy.
+``gradcam``. matplotlib is imported when a figure is drawn; ``fig4`` also needs torch
+(through ``gradcam``), ``patrol_animation`` OpenCV and Pillow.
 
 - :func:`shade_zones` shades the crowd zones of an episode along the rail;
 - :func:`speed_profile` draws the agent's and the oracle's speed against the position;

@@ -44,7 +44,8 @@ CODE_MODULES = ("baselines", "camera", "config", "env", "evaluate", "parallel", 
 """The modules whose source determines the references (the cache key hashes them)."""
 
 CAUSAL_BAND = 16
-"""Leading columns whose continuation the causal reference assumes, pixels (1 m)."""
+"""Leading columns whose continuation the causal reference assumes, pixels (1 m at the
+defaults)."""
 
 
 def causal_policy(cfg: PatrolConfig, v_cap: float | None = None, band: int = CAUSAL_BAND,

@@ -7,7 +7,8 @@ A run is keyed by everything that determines its weights bit for bit:
   there is a new run, a change to Grad-CAM or plotting code is not, and neither is an
   edit of docstrings or comments: `storage.code_text`);
 - the `TrainConfig` and the `PatrolConfig`;
-- torch's version and its CPU code path (the thread count is `cfg.threads`).
+- torch's version, its CPU code path and the kind of CPU (`repro.cpu_kind`; the
+  thread count is `cfg.threads`).
 
 A cache hit prints what training prints, so a chapter's output is the same either way:
 the progress bar (its final state; nbval blanks its volatile rates) and nothing else.
@@ -98,12 +99,12 @@ def train_cached(cfg: TrainConfig = TrainConfig(), env_cfg: PatrolConfig | None 
 
 
 def train_many(cfgs, env_cfg: PatrolConfig | None = None, workers: int = 2) -> list[Run]:
-    """`train_cached` for each config, the runs not in the cache trained `workers` at a time,
-    each in its own process. A run's weights depend only on its config (the thread count is
-    `cfg.threads`), so they are the same as `train_cached`'s. No progress is shown, so the
-    output is the same whether the runs were trained or read from the cache. The workers are
-    spawned: call it from a notebook or a script file (a script piped to `python -` cannot
-    be re-imported by them)."""
+    """`train_cached` for each config, the runs not in the cache trained `workers` at a time
+    in spawned processes (`parallel.pool_map`: a single run, or `workers` < 2, here). A
+    run's weights depend only on its config (the thread count is `cfg.threads`), so they are
+    the same as `train_cached`'s. No progress is shown, so the output is the same whether
+    the runs were trained or read from the cache. The workers are spawned: call it from a
+    notebook or a script file (a script piped to `python -` cannot be re-imported by them)."""
     cfgs = list(cfgs)
     env_cfg = env_cfg or PatrolConfig()
     missing = [c for c in cfgs if _needs_training(c, env_cfg)]

@@ -117,8 +117,8 @@ def file_digest(path: str | os.PathLike) -> str:
 
 
 def check_torch_file(path: str | os.PathLike) -> None:
-    """Raise DamagedFileError unless `path` is a whole torch zip whose members' CRC-32
-    checksums (written by ``torch.save``) all match; FileNotFoundError if it is missing."""
+    """Raise DamagedFileError unless `path` is a whole zip archive (as ``torch.save``
+    writes) whose members' CRC-32 checksums all match; FileNotFoundError if it is missing."""
     path = Path(path)
     try:
         with zipfile.ZipFile(path) as z:

@@ -162,9 +162,9 @@ class World:
     def step(self, speed: float) -> None:
         """Advance one camera frame: people walk, the robot drives at `speed` m/s.
 
-        People steer once per frame (a 10 Hz controller) and the physics integrates the
-        resulting force over `physics_substeps` fixed steps; chipmunk clears forces after
-        every step, so the same force is written before each of them.
+        People steer once per frame (a controller at the frame rate, 10 Hz at the defaults)
+        and the physics integrates the resulting force over `physics_substeps` fixed steps;
+        chipmunk clears forces after every step, so the same force is written before each of them.
         """
         forces = self._steering_forces()
         for _ in range(self.cfg.physics_substeps):

@@ -202,7 +202,7 @@ def sanity_randomization(actor: nn.Module, frames, layers_top_down: Sequence[str
 
     On a deep copy of ``actor`` (the original is never modified), stage i re-initialises
     the parameters of ``layers_top_down[i]`` (names from ``actor.named_modules()``, e.g.
-    ``["head.4", "head.2", "head.0", "encoder.conv3", ...]``) on top of the layers
+    ``["head.4", "head.2", "head.0", "encoder.conv2", "encoder.conv1"]``) on top of the layers
     already randomised, with seed ``seed + i``. After each stage the Grad-CAM maps of the
     frames are recomputed and compared with the trained actor's by the per-frame Spearman
     correlation of the absolute signed maps at frame resolution. A faithful explanation
